@@ -53,17 +53,22 @@ fn bench(c: &mut Criterion) {
     g.throughput(Throughput::Elements(10_000_000));
     g.sample_size(10);
     g.bench_function("accumulate", |b| {
-        b.iter(|| batch::render_windows(Representation::Accumulate { percentile: 99.0 }, &ev, Sensor::new(346, 260).unwrap(), &wins).unwrap())
+        b.iter(|| {
+            batch::render_windows(Representation::Accumulate { percentile: 99.0 }, &ev, Sensor::new(346, 260).unwrap(), &wins).unwrap()
+        })
     });
     g.finish();
 
-    let frames = batch::render_windows(Representation::Accumulate { percentile: 99.0 }, &ev, Sensor::new(346, 260).unwrap(), &wins[..64]).unwrap();
+    let frames =
+        batch::render_windows(Representation::Accumulate { percentile: 99.0 }, &ev, Sensor::new(346, 260).unwrap(), &wins[..64]).unwrap();
     let megaevent_core::FrameBuf::U8(frames) = frames else { unreachable!() };
     let mut out = vec![0f32; frames.len()];
     let mut g = c.benchmark_group("noise_64_frames_346x260");
     g.throughput(Throughput::Elements(64));
     g.bench_function("v8", |b| {
-        b.iter(|| megaevent_core::noise::noise_batch(&frames, 346 * 260 * 3, &megaevent_core::noise::NoiseParams::V8, 0, 0, &mut out).unwrap())
+        b.iter(|| {
+            megaevent_core::noise::noise_batch(&frames, 346 * 260 * 3, &megaevent_core::noise::NoiseParams::V8, 0, 0, &mut out).unwrap()
+        })
     });
     g.finish();
 }

@@ -17,16 +17,14 @@ pub fn render_windows(rep: Representation, events: &Events, sensor: Sensor, wind
     let mut buf = FrameBuf::zeros(rep.dtype(), len * windows.len());
     macro_rules! run {
         ($v:expr, $variant:ident) => {
-            $v.par_chunks_mut(len.max(1))
-                .zip(windows.par_iter())
-                .try_for_each_init(
-                    || Scratch::new(sensor),
-                    |scratch, (frame, w)| {
-                        let ev = events.slice(w.begin, w.end);
-                        render_into(rep, &ev, sensor, w.t_end, scratch, crate::render::FrameMut::$variant(frame), false)
-                            .map_err(|e| crate::counts::offset_index(e, w.begin))
-                    },
-                )
+            $v.par_chunks_mut(len.max(1)).zip(windows.par_iter()).try_for_each_init(
+                || Scratch::new(sensor),
+                |scratch, (frame, w)| {
+                    let ev = events.slice(w.begin, w.end);
+                    render_into(rep, &ev, sensor, w.t_end, scratch, crate::render::FrameMut::$variant(frame), false)
+                        .map_err(|e| crate::counts::offset_index(e, w.begin))
+                },
+            )
         };
     }
     match &mut buf {

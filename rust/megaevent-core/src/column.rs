@@ -73,9 +73,7 @@ impl<'a> Column<'a> {
     /// Checks that every record of the field lies inside `bytes`.
     pub fn new(bytes: &'a [u8], offset: usize, stride: usize, len: usize, dtype: Dtype) -> Result<Self> {
         if len > 0 {
-            let last_end = (len - 1)
-                .checked_mul(stride)
-                .and_then(|v| v.checked_add(offset + dtype.size()));
+            let last_end = (len - 1).checked_mul(stride).and_then(|v| v.checked_add(offset + dtype.size()));
             if stride < dtype.size() || last_end.is_none_or(|end| end > bytes.len()) {
                 return Err(Error::Length(format!(
                     "a column of {len} {dtype:?} values (offset {offset}, stride {stride}) does not fit in {} bytes",
@@ -169,11 +167,7 @@ impl<'a> Events<'a> {
         let n = x.len();
         let t_len = t.map_or(n, |t| t.len());
         if y.len() != n || p.len() != n || t_len != n {
-            return Err(Error::Length(format!(
-                "fields have different lengths: x {n}, y {}, t {t_len}, p {}",
-                y.len(),
-                p.len()
-            )));
+            return Err(Error::Length(format!("fields have different lengths: x {n}, y {}, t {t_len}, p {}", y.len(), p.len())));
         }
         Ok(Events { x, y, t, p })
     }

@@ -60,7 +60,9 @@ impl Options {
             Size::Exact { width, height } if width == 0 || height == 0 || width > i2e::MAX_SIDE || height > i2e::MAX_SIDE => {
                 return Err(Error::invalid(format!("output size {width} x {height} must lie in [1, {}] on each side", i2e::MAX_SIDE)))
             }
-            Size::ShortSide(n) if n == 0 || n > i2e::MAX_SIDE => return Err(Error::invalid(format!("short side {n} must lie in [1, {}]", i2e::MAX_SIDE))),
+            Size::ShortSide(n) if n == 0 || n > i2e::MAX_SIDE => {
+                return Err(Error::invalid(format!("short side {n} must lie in [1, {}]", i2e::MAX_SIDE)))
+            }
             _ => {}
         }
         if let Output::Png { representation, .. } = self.output {

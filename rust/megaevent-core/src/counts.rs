@@ -66,7 +66,8 @@ impl Counts {
                 let mut local: Vec<Vec<u16>> = (0..bands).map(|_| take_bucket()).collect();
                 for_each_keys(&events.slice(w[0], w[1]), sensor, |keys| {
                     for &key in keys {
-                        local[key as usize / (2 * BAND_PIXELS)].push(key as u16); // the key within its band: 2 * BAND_PIXELS = 2^16
+                        local[key as usize / (2 * BAND_PIXELS)].push(key as u16);
+                        // the key within its band: 2 * BAND_PIXELS = 2^16
                     }
                 })
                 .map_err(|e| offset_index(e, w[0]))?;

@@ -52,7 +52,11 @@ pub fn noise_frame(frame: &[u8], params: &NoiseParams, rng: &mut Rng, out: &mut 
         let drop = rng.uniform() < d;
         let spur = rng.next_u64();
         let value: [f64; 3] = if (spur >> 11) as f64 * (1.0 / (1u64 << 53) as f64) < s {
-            if spur & 1 == 1 { spurious_on } else { spurious_off }
+            if spur & 1 == 1 {
+                spurious_on
+            } else {
+                spurious_off
+            }
         } else if drop {
             [1.0; 3]
         } else {

@@ -123,7 +123,8 @@ fn pool(workers: usize) -> PyCoreResult<Arc<rayon::ThreadPool>> {
 }
 
 /// The per-job result columns of [`convert_batch`].
-type BatchResult<'py> = (Bound<'py, PyArray1<u8>>, Bound<'py, PyArray1<i64>>, Vec<Option<String>>, Bound<'py, PyUntypedArray>, Bound<'py, PyUntypedArray>);
+type BatchResult<'py> =
+    (Bound<'py, PyArray1<u8>>, Bound<'py, PyArray1<i64>>, Vec<Option<String>>, Bound<'py, PyUntypedArray>, Bound<'py, PyUntypedArray>);
 
 /// Converts `sources[i]` to `outputs[i]` for every `i`. Returns per job: status (0 ok, 1 skipped,
 /// 2 failed, 3 cancelled), event count (-1 when unknown), the failure reason (None unless
@@ -215,7 +216,14 @@ pub fn decode_image<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, Py
 /// Resizes `(H, W, 3)` uint8 to `width` x `height` with a Pillow filter (the conversion's resizer).
 #[pyfunction]
 #[pyo3(signature = (image, width, height, filter="bicubic", crop="none"))]
-pub fn resize_image<'py>(py: Python<'py>, image: numpy::PyReadonlyArray3<'py, u8>, width: usize, height: usize, filter: &str, crop: &str) -> PyResult<Bound<'py, PyUntypedArray>> {
+pub fn resize_image<'py>(
+    py: Python<'py>,
+    image: numpy::PyReadonlyArray3<'py, u8>,
+    width: usize,
+    height: usize,
+    filter: &str,
+    crop: &str,
+) -> PyResult<Bound<'py, PyUntypedArray>> {
     let shape = image.shape().to_vec();
     let result: PyCoreResult<RgbImage> = (|| {
         if shape[2] != 3 {
@@ -223,7 +231,13 @@ pub fn resize_image<'py>(py: Python<'py>, image: numpy::PyReadonlyArray3<'py, u8
         }
         let data: Vec<u8> = image.as_array().iter().copied().collect();
         let src = RgbImage { width: shape[1], height: shape[0], data };
-        let crop = if crop == "center" { Crop::Center } else if crop == "none" { Crop::None } else { return Err(Error::invalid(format!("unknown crop '{crop}'")).into()) };
+        let crop = if crop == "center" {
+            Crop::Center
+        } else if crop == "none" {
+            Crop::None
+        } else {
+            return Err(Error::invalid(format!("unknown crop '{crop}'")).into());
+        };
         let geo = Geometry::plan(src.width, src.height, Size::Exact { width, height }, crop)?;
         let filter = Filter::parse(filter)?;
         let mut out = Vec::new();

@@ -8,7 +8,6 @@ use megaevent_core::{batch, render, Error, FrameBuf, Representation, Sensor, Win
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
 
-
 fn to_numpy<'py>(py: Python<'py>, buf: FrameBuf, shape: Vec<usize>) -> PyResult<Bound<'py, PyUntypedArray>> {
     Ok(match buf {
         FrameBuf::U8(v) => PyArray1::from_vec(py, v).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,

@@ -17,8 +17,6 @@ fn image_bytes<'a>(a: &'a PyReadonlyArray1<'_, u8>) -> Result<&'a [u8], CoreErro
     a.as_slice().map_err(|_| CoreError(Error::invalid("images must be a contiguous uint8 array")))
 }
 
-
-
 /// Published I2E of `n` images `(H, W, 3)` passed flat, into `out` (flat `(8, N, 2, H, W)` bytes).
 #[pyfunction]
 #[pyo3(signature = (images, n, height, width, ratio, training, seed, first_index, out))]

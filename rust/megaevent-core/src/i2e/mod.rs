@@ -393,7 +393,8 @@ pub fn frames_batch(
     let sensor = Sensor::new(width, height)?;
     let len = rep.frame_len(sensor);
     let run = |i: usize, frame: FrameMut| {
-        with_workspace(|ws| fused::frame_ws(ws, &images[i * one..(i + 1) * one], sensor, variant, seed, first_index + i as u64, rep, frame)).map(|_| ())
+        with_workspace(|ws| fused::frame_ws(ws, &images[i * one..(i + 1) * one], sensor, variant, seed, first_index + i as u64, rep, frame))
+            .map(|_| ())
     };
     macro_rules! stacked {
         ($buf:expr, $variant:ident) => {{

@@ -378,10 +378,12 @@ mod tests {
     #[test]
     fn encoded_images_decode_close_to_the_original() {
         let (w, h) = (45, 29); // not a multiple of the MCU
-        let rgb: Vec<u8> = (0..w * h).flat_map(|i| {
-            let (x, y) = (i % w, i / w);
-            [(x * 5) as u8, (y * 8) as u8, 128]
-        }).collect();
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                [(x * 5) as u8, (y * 8) as u8, 128]
+            })
+            .collect();
         let jpeg = encode_jpeg(&rgb, w, h, 3, 95).unwrap();
         let mut img = RgbImage::default();
         decode_rgb(&jpeg, &mut img).unwrap();

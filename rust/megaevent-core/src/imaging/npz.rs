@@ -95,7 +95,16 @@ fn central_header(out: &mut Vec<u8>, e: &Entry) {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn add_entry(out: &mut Vec<u8>, entries: &mut Vec<Entry>, name: &'static str, descr: &str, len: usize, data: &[u8], compress: bool, scratch: &mut Vec<u8>) -> Result<()> {
+fn add_entry(
+    out: &mut Vec<u8>,
+    entries: &mut Vec<Entry>,
+    name: &'static str,
+    descr: &str,
+    len: usize,
+    data: &[u8],
+    compress: bool,
+    scratch: &mut Vec<u8>,
+) -> Result<()> {
     let header = npy_header(descr, len);
     let mut crc = crc32fast::Hasher::new();
     crc.update(&header);

@@ -28,7 +28,9 @@ impl Filter {
             "hamming" => Filter::Hamming,
             "bicubic" => Filter::Bicubic,
             "lanczos" => Filter::Lanczos,
-            other => return Err(Error::invalid(format!("unknown resize filter '{other}' (nearest, box, bilinear, hamming, bicubic, lanczos)"))),
+            other => {
+                return Err(Error::invalid(format!("unknown resize filter '{other}' (nearest, box, bilinear, hamming, bicubic, lanczos)")))
+            }
         })
     }
 
@@ -147,9 +149,7 @@ impl Resizer {
             return Ok(());
         }
         let mut dst = fr::images::Image::from_slice_u8(dw, dh, out.as_mut_slice(), fr::PixelType::U8x3).map_err(|e| fail(&e))?;
-        let options = fr::ResizeOptions::new()
-            .resize_alg(filter.algorithm())
-            .crop(geo.left, geo.top, geo.box_width, geo.box_height);
+        let options = fr::ResizeOptions::new().resize_alg(filter.algorithm()).crop(geo.left, geo.top, geo.box_width, geo.box_height);
         self.inner.resize(&src_view, &mut dst, &options).map_err(|e| fail(&e))
     }
 }
