@@ -146,10 +146,68 @@ impl<'a> Column<'a> {
         }
     }
 
+    /// Pointer to record 0's value and the record stride, for kernels monomorphised on a field
+    /// type (see [`Field`]). `new` guarantees records `0..len` lie inside the bytes.
+    #[inline]
+    pub(crate) fn raw(&self) -> (*const u8, usize) {
+        (self.bytes.as_ptr().wrapping_add(self.offset), self.stride)
+    }
+
     /// The records `start..end` as a column of their own.
     pub fn slice(&self, start: usize, end: usize) -> Column<'a> {
         assert!(start <= end && end <= self.len);
         Column { offset: self.offset + start * self.stride, len: end - start, ..*self }
+    }
+}
+
+/// A field type read straight out of the record bytes, for kernels specialised on a layout.
+pub(crate) trait Field: Copy {
+    const DTYPES: &'static [Dtype];
+    /// The value as a pixel coordinate: sign-extended, so a negative one lands far off the sensor.
+    ///
+    /// # Safety
+    /// `at` must point at `size_of::<Self>()` readable bytes.
+    unsafe fn coord(at: *const u8) -> u64;
+    /// Whether the value is an OFF polarity (`p <= 0`).
+    ///
+    /// # Safety
+    /// As for `coord`.
+    unsafe fn is_off(at: *const u8) -> bool;
+}
+
+macro_rules! field {
+    ($t:ty, $($d:ident),+) => {
+        impl Field for $t {
+            const DTYPES: &'static [Dtype] = &[$(Dtype::$d),+];
+            #[inline(always)]
+            unsafe fn coord(at: *const u8) -> u64 {
+                std::ptr::read_unaligned(at as *const $t) as i64 as u64
+            }
+            #[inline(always)]
+            #[allow(unused_comparisons)]
+            unsafe fn is_off(at: *const u8) -> bool {
+                std::ptr::read_unaligned(at as *const $t) <= 0
+            }
+        }
+    };
+}
+field!(u8, U8, Bool);
+field!(i8, I8);
+field!(u16, U16);
+field!(i16, I16);
+field!(u32, U32);
+field!(i32, I32);
+field!(i64, I64);
+
+impl Field for u64 {
+    const DTYPES: &'static [Dtype] = &[Dtype::U64];
+    #[inline(always)]
+    unsafe fn coord(at: *const u8) -> u64 {
+        std::ptr::read_unaligned(at as *const u64)
+    }
+    #[inline(always)]
+    unsafe fn is_off(at: *const u8) -> bool {
+        std::ptr::read_unaligned(at as *const u64) == 0
     }
 }
 

@@ -1,115 +1,176 @@
 //! Per-pixel ON/OFF event counts.
 
-use crate::column::{Events, Sensor};
+use crate::column::{Events, Field, Sensor, CHUNK};
 use crate::error::Result;
+use crate::percentile::{pair_hists, CountHist};
 use rayon::prelude::*;
 
-/// Streams longer than this are counted by several threads.
-const PARALLEL_MIN_EVENTS: usize = 1 << 18;
+/// Streams at least this long on sensors larger than a band are counted band by band.
+const PARTITION_MIN_EVENTS: usize = 1 << 18;
 
-/// Pixels per band of the partitioned count: 32 Ki pixels of two u32 planes is 256 KiB, well
-/// inside one core's L2, and a key inside a band (`2 * pixel + is_off`) fits in a u16, which
-/// halves the memory traffic of the buckets.
+/// Pixels per band of the partitioned count: a band's u16 counts are 32 KiB, inside one core's
+/// L1d, where a random increment costs a third of one into L2 (measured here: 0.55 ns vs 1.5 ns).
 const BAND_PIXELS: usize = 1 << 15;
+const BAND_KEYS: usize = 2 * BAND_PIXELS;
 
 /// ON and OFF counts of every pixel, interleaved (`[2 * pixel]` ON, `[2 * pixel + 1]` OFF) so an
-/// event touches one cache line.
+/// event touches one cache line. Counts are kept modulo 2^16, which halves the memory every pass
+/// reads; the rare pixel that passes 65,535 events keeps its true count in `wrapped`.
 #[derive(Clone, Debug)]
 pub struct Counts {
     pub sensor: Sensor,
-    pub data: Vec<u32>,
+    pub data: Vec<u16>,
+    /// `(key, true count)` of every key whose count wrapped, sorted by key.
+    pub wrapped: Vec<(usize, u32)>,
 }
 
 impl Counts {
     pub fn zeros(sensor: Sensor) -> Self {
-        Counts { sensor, data: vec![0; 2 * sensor.pixels()] }
+        Counts { sensor, data: vec![0; 2 * sensor.pixels()], wrapped: Vec::new() }
     }
 
-    /// Counts every event of `events` (single-threaded below a size where threads pay off).
+    /// Counts every event of `events` (partitioned over the thread pool for long streams).
     pub fn from_events(events: &Events, sensor: Sensor) -> Result<Self> {
         let mut counts = Counts::zeros(sensor);
-        counts.add_parallel(events)?;
+        counts.count(events, true)?;
         Ok(counts)
     }
 
-    /// [`Counts::add`], spread over the thread pool when the stream is large enough.
-    pub fn add_parallel(&mut self, events: &Events) -> Result<()> {
-        if events.len() < PARALLEL_MIN_EVENTS || rayon::current_num_threads() < 2 {
-            self.add(events)
+    /// Replaces the counts with those of `events`; stops at the first event off the sensor.
+    /// `parallel` lets one long stream use the thread pool (batches leave it off and
+    /// parallelise over frames).
+    pub fn count(&mut self, events: &Events, parallel: bool) -> Result<()> {
+        let wraps = if events.len() >= PARTITION_MIN_EVENTS && self.sensor.pixels() > BAND_PIXELS {
+            let threads = if parallel { rayon::current_num_threads() } else { 1 };
+            self.count_partitioned(events, threads)?
         } else {
-            self.add_partitioned(events)
-        }
-    }
-
-    /// Resets every count to zero (in parallel for large sensors).
-    pub fn clear(&mut self, parallel: bool) {
-        if parallel {
-            self.data.par_chunks_mut(1 << 16).for_each(|c| c.fill(0));
-        } else {
-            self.data.fill(0);
-        }
-    }
-
-    /// Parallel counting without private planes or atomics. Pass 1 (parallel over slices of the
-    /// stream) turns each event into a key `2 * pixel + is_off` and files it in the bucket of its
-    /// band of [`BAND_PIXELS`] pixels; pass 2 (parallel over bands) replays each band's keys into
-    /// its slice of the planes, which stays in L2 instead of scattering over the whole sensor.
-    fn add_partitioned(&mut self, events: &Events) -> Result<()> {
-        let sensor = self.sensor;
-        let n = events.len();
-        let bands = sensor.pixels().div_ceil(BAND_PIXELS);
-        let parts = rayon::current_num_threads() * 2;
-        let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
-        let buckets = bounds
-            .par_windows(2)
-            .map(|w| {
-                let mut local: Vec<Vec<u16>> = (0..bands).map(|_| take_bucket()).collect();
-                for_each_keys(&events.slice(w[0], w[1]), sensor, |keys| {
-                    for &key in keys {
-                        local[key as usize / (2 * BAND_PIXELS)].push(key as u16);
-                        // the key within its band: 2 * BAND_PIXELS = 2^16
-                    }
-                })
-                .map_err(|e| offset_index(e, w[0]))?;
-                Ok(local)
-            })
-            .collect::<Result<Vec<_>>>()?;
-        self.data.par_chunks_mut(2 * BAND_PIXELS).enumerate().for_each(|(band, plane)| {
-            for part in &buckets {
-                for &key in &part[band] {
-                    plane[key as usize] += 1;
-                }
-            }
-        });
-        let mut pool = BUCKET_POOL.lock().unwrap_or_else(|e| e.into_inner());
-        pool.extend(buckets.into_iter().flatten());
-        pool.truncate(MAX_POOLED);
+            self.count_direct(events)?
+        };
+        self.set_wrapped(wraps);
         Ok(())
     }
 
-    /// Adds the events to these counts; stops at the first event off the sensor.
-    pub fn add(&mut self, events: &Events) -> Result<()> {
+    /// One pass of increments straight into the planes (small sensors and short streams,
+    /// whose planes stay in cache).
+    fn count_direct(&mut self, events: &Events) -> Result<Vec<usize>> {
         let data = &mut self.data;
+        data.fill(0);
+        let mut wraps = Vec::new();
         for_each_keys(events, self.sensor, |keys| {
             for &key in keys {
-                data[key as usize] += 1;
+                bump(&mut data[key as usize], key as usize, &mut wraps);
             }
-        })
+        })?;
+        Ok(wraps)
+    }
+
+    /// Counting without private planes or atomics. Pass 1 (parallel over slices of the stream)
+    /// turns each event into a key and files it in the bucket of its band of [`BAND_PIXELS`];
+    /// pass 2 (parallel over bands) replays each band's keys into its slice of the planes, which
+    /// stays in L1 instead of scattering over the whole sensor.
+    fn count_partitioned(&mut self, events: &Events, threads: usize) -> Result<Vec<usize>> {
+        let sensor = self.sensor;
+        let n = events.len();
+        let bands = self.data.len().div_ceil(BAND_KEYS);
+        let parts = if threads > 1 { threads * 2 } else { 1 };
+        let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
+        let file = |w: &[usize]| -> Result<Vec<Vec<u16>>> {
+            let mut local: Vec<Vec<u16>> = (0..bands).map(|_| take_bucket()).collect();
+            for_each_keys(&events.slice(w[0], w[1]), sensor, |keys| {
+                for &key in keys {
+                    // The key within its band: BAND_KEYS = 2^16 fits a u16.
+                    local[key as usize / BAND_KEYS].push((key as usize % BAND_KEYS) as u16);
+                }
+            })
+            .map_err(|e| offset_index(e, w[0]))?;
+            Ok(local)
+        };
+        let buckets: Vec<Vec<Vec<u16>>> =
+            if parts > 1 { bounds.par_windows(2).map(file).collect::<Result<_>>()? } else { vec![file(&bounds)?] };
+        let replay = |(band, plane): (usize, &mut [u16])| -> Vec<usize> {
+            plane.fill(0);
+            let mut wraps = Vec::new();
+            for part in &buckets {
+                for &k in &part[band] {
+                    bump(&mut plane[k as usize], band * BAND_KEYS + k as usize, &mut wraps);
+                }
+            }
+            wraps
+        };
+        let wraps: Vec<usize> = if parts > 1 {
+            self.data.par_chunks_mut(BAND_KEYS).enumerate().flat_map_iter(replay).collect()
+        } else {
+            self.data.chunks_mut(BAND_KEYS).enumerate().flat_map(replay).collect()
+        };
+        let mut pool = BUCKET_POOL.lock().unwrap_or_else(|e| e.into_inner());
+        pool.extend(buckets.into_iter().flatten());
+        pool.truncate(MAX_POOLED);
+        Ok(wraps)
+    }
+
+    /// Records the true count of every key that wrapped (`wraps` holds a key once per wrap).
+    fn set_wrapped(&mut self, mut wraps: Vec<usize>) {
+        self.wrapped.clear();
+        wraps.sort_unstable();
+        for run in wraps.chunk_by(|a, b| a == b) {
+            let key = run[0];
+            self.wrapped.push((key, self.data[key] as u32 + ((run.len() as u32) << 16)));
+        }
+    }
+
+    /// The count of `key` (`2 * pixel + is_off`).
+    pub fn get(&self, key: usize) -> u32 {
+        match self.wrapped.binary_search_by_key(&key, |w| w.0) {
+            Ok(i) => self.wrapped[i].1,
+            Err(_) => self.data[key] as u32,
+        }
     }
 
     pub fn on(&self, pixel: usize) -> u32 {
-        self.data[2 * pixel]
+        self.get(2 * pixel)
     }
 
     pub fn off(&self, pixel: usize) -> u32 {
-        self.data[2 * pixel + 1]
+        self.get(2 * pixel + 1)
+    }
+
+    /// Histograms of the non-zero ON and OFF counts.
+    pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
+        let (mut on, mut off) = if parallel {
+            self.data.par_chunks(2 * 65536).map(pair_hists).reduce(
+                || (CountHist::new(), CountHist::new()),
+                |mut a, b| {
+                    a.0.merge(&b.0);
+                    a.1.merge(&b.1);
+                    a
+                },
+            )
+        } else {
+            pair_hists(&self.data)
+        };
+        for &(key, count) in &self.wrapped {
+            let hist = if key % 2 == 0 { &mut on } else { &mut off };
+            hist.remove(self.data[key] as u32);
+            hist.add(count);
+        }
+        (on, off)
+    }
+}
+
+/// Increments a count modulo 2^16, noting `key` when it wraps (a branch that is never taken
+/// outside hot pixels, so it predicts perfectly).
+#[inline(always)]
+fn bump(c: &mut u16, key: usize, wraps: &mut Vec<usize>) {
+    *c = c.wrapping_add(1);
+    if *c == 0 {
+        wraps.push(key);
     }
 }
 
 /// Bucket buffers kept between calls: fresh pages cost a fault each (about 2 µs here), which
 /// for a few MB of keys is more than the counting itself.
 static BUCKET_POOL: std::sync::Mutex<Vec<Vec<u16>>> = std::sync::Mutex::new(Vec::new());
-const MAX_POOLED: usize = 256;
+const MAX_POOLED: usize = 1024;
 
 fn take_bucket() -> Vec<u16> {
     let mut b = BUCKET_POOL.lock().unwrap_or_else(|e| e.into_inner()).pop().unwrap_or_default();
@@ -117,11 +178,69 @@ fn take_bucket() -> Vec<u16> {
     b
 }
 
+/// Computes the keys of events `start..start + keys.len()`; false when one is off the sensor.
+type KeysFn = fn(&Events, usize, &mut [u32], u64, u64) -> bool;
+
+/// The key loop for one layout of (x, y, p) field types: the common layouts (x and y of one
+/// type) read each field with one load, without widening the columns chunk by chunk.
+fn keys_typed<X: Field, P: Field>(events: &Events, start: usize, keys: &mut [u32], w: u64, h: u64) -> bool {
+    assert!(start + keys.len() <= events.len());
+    let ((xb, xs), (yb, ys), (pb, ps)) = (events.x.raw(), events.y.raw(), events.p.raw());
+    let mut outside = false;
+    for (k, key) in keys.iter_mut().enumerate() {
+        let i = start + k;
+        // SAFETY: the columns' records 0..len lie inside their bytes (checked by `Column::new`),
+        // the dtypes are those of `X` and `P` (checked by `typed_keys`), and i < len.
+        let (x, y, off) = unsafe { (X::coord(xb.add(i * xs)), X::coord(yb.add(i * ys)), P::is_off(pb.add(i * ps))) };
+        outside |= (x >= w) | (y >= h);
+        *key = (2 * y.wrapping_mul(w).wrapping_add(x) + off as u64) as u32;
+    }
+    !outside
+}
+
+/// The specialised key loop for the events' field types, if they have one.
+fn typed_keys(events: &Events) -> Option<KeysFn> {
+    fn with_p<X: Field>(pd: crate::Dtype) -> Option<KeysFn> {
+        macro_rules! find {
+            ($($t:ty),+) => { $( if <$t as Field>::DTYPES.contains(&pd) { return Some(keys_typed::<X, $t>); } )+ };
+        }
+        find!(u8, i8, u16, i16, u32, i32, u64, i64);
+        None
+    }
+    let xd = events.x.dtype();
+    if events.y.dtype() != xd {
+        return None;
+    }
+    macro_rules! find {
+        ($($t:ty),+) => { $( if <$t as Field>::DTYPES.contains(&xd) { return with_p::<$t>(events.p.dtype()); } )+ };
+    }
+    find!(u8, i8, u16, i16, u32, i32, u64, i64);
+    None
+}
+
 /// Calls `f` with the count keys `2 * pixel + is_off` of each chunk of events. Bounds are
 /// checked once per chunk (branch-free in the loop); the first offender becomes the error.
-fn for_each_keys(events: &Events, sensor: Sensor, mut f: impl FnMut(&[u32])) -> Result<()> {
+pub(crate) fn for_each_keys(events: &Events, sensor: Sensor, mut f: impl FnMut(&[u32])) -> Result<()> {
     let (w, h) = (sensor.width as u64, sensor.height as u64);
-    let mut keys = [0u32; crate::column::CHUNK];
+    let mut keys = [0u32; CHUNK];
+    let first_outside = |start: usize, n: usize| -> Result<()> {
+        for i in start..start + n {
+            sensor.index(i, events.x.get(i), events.y.get(i))?;
+        }
+        Ok(())
+    };
+    if let Some(typed) = typed_keys(events) {
+        let mut start = 0;
+        while start < events.len() {
+            let n = CHUNK.min(events.len() - start);
+            if !typed(events, start, &mut keys[..n], w, h) {
+                first_outside(start, n)?;
+            }
+            f(&keys[..n]);
+            start += n;
+        }
+        return Ok(());
+    }
     events.for_each_chunk(|start, xs, ys, ps| {
         let mut outside = false;
         for k in 0..xs.len() {
@@ -130,9 +249,7 @@ fn for_each_keys(events: &Events, sensor: Sensor, mut f: impl FnMut(&[u32])) -> 
             keys[k] = (2 * (y.wrapping_mul(w).wrapping_add(x)) + (ps[k] <= 0) as u64) as u32;
         }
         if outside {
-            for k in 0..xs.len() {
-                sensor.index(start + k, xs[k], ys[k])?;
-            }
+            first_outside(start, xs.len())?;
         }
         f(&keys[..xs.len()]);
         Ok(())
@@ -153,6 +270,7 @@ pub(crate) fn offset_index(e: crate::Error, offset: usize) -> crate::Error {
 mod tests {
     use super::*;
     use crate::column::testing::Owned;
+    use crate::column::{Column, Dtype};
 
     #[test]
     fn counts_split_by_polarity_sign() {
@@ -161,27 +279,94 @@ mod tests {
         assert_eq!((c.on(1), c.off(1), c.on(2), c.off(2)), (2, 2, 1, 0));
     }
 
+    fn serial_counts(ev: &[(u16, u16, i64, i8)], sensor: Sensor) -> Vec<u32> {
+        let mut want = vec![0u32; 2 * sensor.pixels()];
+        for e in ev {
+            want[2 * (e.1 as usize * sensor.width + e.0 as usize) + (e.3 <= 0) as usize] += 1;
+        }
+        want
+    }
+
     #[test]
-    fn parallel_counts_equal_serial_counts() {
-        let n = PARALLEL_MIN_EVENTS * 3 + 17;
-        let ev: Vec<_> = (0..n).map(|i| ((i * 7 % 31) as u16, (i * 13 % 17) as u16, i as i64, (i % 3) as i8)).collect();
+    fn partitioned_counts_equal_plain_counts_for_any_thread_count() {
+        let n = PARTITION_MIN_EVENTS * 3 + 17;
+        let sensor = Sensor::new(311, 171).unwrap();
+        let ev: Vec<_> = (0..n).map(|i| ((i * 7 % 311) as u16, (i * 13 % 171) as u16, i as i64, (i % 3) as i8)).collect();
         let owned = Owned::new(&ev);
-        let sensor = Sensor::new(31, 17).unwrap();
-        let mut serial = Counts::zeros(sensor);
-        serial.add(&owned.events()).unwrap();
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
-        let parallel = pool.install(|| Counts::from_events(&owned.events(), sensor)).unwrap();
-        assert_eq!(serial.data, parallel.data);
+        let want = serial_counts(&ev, sensor);
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let got = pool.install(|| Counts::from_events(&owned.events(), sensor)).unwrap();
+            assert_eq!((0..want.len()).map(|k| got.get(k)).collect::<Vec<_>>(), want, "{threads} threads");
+        }
+    }
+
+    #[test]
+    fn counts_past_u16_keep_their_true_value_on_every_path() {
+        // A hot pixel with 3 * 65536 + 5 ON events among others, small and large sensors (the
+        // direct and the partitioned count).
+        for (w, h) in [(4usize, 4usize), (200, 100)] {
+            let sensor = Sensor::new(w, h).unwrap();
+            let hot = 3 * 65536 + 5;
+            let mut ev: Vec<_> = (0..hot).map(|i| (1u16, 1u16, i as i64, 1i8)).collect();
+            ev.extend((0..70_000).map(|i| ((i % w) as u16, 0u16, i as i64, 0i8)));
+            let owned = Owned::new(&ev);
+            let c = Counts::from_events(&owned.events(), sensor).unwrap();
+            let want = serial_counts(&ev, sensor);
+            assert_eq!((0..want.len()).map(|k| c.get(k)).collect::<Vec<_>>(), want, "{w}x{h}");
+            let (on, _) = c.hists(false);
+            assert_eq!((on.len(), on.max()), (1, hot as u32));
+        }
+    }
+
+    #[test]
+    fn every_field_type_gives_the_same_keys() {
+        let ev: Vec<(u16, u16, i64, i8)> = (0..3000).map(|i| ((i * 7 % 29) as u16, (i * 5 % 13) as u16, 0, (i % 3) as i8 - 1)).collect();
+        let sensor = Sensor::new(29, 13).unwrap();
+        let want = serial_counts(&ev, sensor);
+        for (cd, pd) in [
+            (Dtype::U8, Dtype::Bool),
+            (Dtype::I16, Dtype::I8),
+            (Dtype::U32, Dtype::I64),
+            (Dtype::I64, Dtype::I32),
+            (Dtype::U64, Dtype::U16),
+        ] {
+            let enc = |v: i64, d: Dtype| -> Vec<u8> {
+                let b = v.to_ne_bytes();
+                if cfg!(target_endian = "little") {
+                    b[..d.size()].to_vec()
+                } else {
+                    b[8 - d.size()..].to_vec()
+                }
+            };
+            let pol = |p: i8| {
+                if matches!(pd, Dtype::Bool | Dtype::U16) {
+                    (p > 0) as i64
+                } else {
+                    p as i64
+                }
+            };
+            let x: Vec<u8> = ev.iter().flat_map(|e| enc(e.0 as i64, cd)).collect();
+            let y: Vec<u8> = ev.iter().flat_map(|e| enc(e.1 as i64, cd)).collect();
+            let p: Vec<u8> = ev.iter().flat_map(|e| enc(pol(e.3), pd)).collect();
+            let events =
+                Events::new(Column::dense(&x, cd).unwrap(), Column::dense(&y, cd).unwrap(), None, Column::dense(&p, pd).unwrap()).unwrap();
+            assert!(typed_keys(&events).is_some());
+            let c = Counts::from_events(&events, sensor).unwrap();
+            assert_eq!((0..want.len()).map(|k| c.get(k)).collect::<Vec<_>>(), want, "{cd:?} {pd:?}");
+        }
     }
 
     #[test]
     fn out_of_bounds_error_names_the_global_event_index() {
-        let n = PARALLEL_MIN_EVENTS * 2;
-        let mut ev: Vec<_> = (0..n).map(|i| (0u16, 0u16, i as i64, 1i8)).collect();
-        ev[n - 5].0 = 9;
-        let owned = Owned::new(&ev);
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        let err = pool.install(|| Counts::from_events(&owned.events(), Sensor::new(4, 4).unwrap())).unwrap_err();
-        assert!(matches!(err, crate::Error::OutOfBounds { index, x: 9, .. } if index == n - 5), "{err}");
+        let n = PARTITION_MIN_EVENTS * 2;
+        for (w, bad) in [(4u16, 9u16), (400, 400)] {
+            let mut ev: Vec<_> = (0..n).map(|i| (0u16, 0u16, i as i64, 1i8)).collect();
+            ev[n - 5].0 = bad;
+            let owned = Owned::new(&ev);
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            let err = pool.install(|| Counts::from_events(&owned.events(), Sensor::new(w as usize, 300).unwrap())).unwrap_err();
+            assert!(matches!(err, crate::Error::OutOfBounds { index, x, .. } if index == n - 5 && x == bad as i64), "{err}");
+        }
     }
 }

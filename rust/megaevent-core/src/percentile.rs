@@ -37,6 +37,19 @@ impl CountHist {
         }
     }
 
+    /// Takes one occurrence of `c` back out (no-op for 0); `c` must have been added.
+    pub fn remove(&mut self, c: u32) {
+        if c == 0 {
+            return;
+        }
+        self.n -= 1;
+        if (c as usize) < SMALL {
+            self.small[c as usize] -= 1;
+        } else if let Some(i) = self.big.iter().position(|&b| b == c) {
+            self.big.swap_remove(i);
+        }
+    }
+
     pub fn extend(&mut self, counts: impl IntoIterator<Item = u32>) {
         for c in counts {
             self.add(c);
@@ -152,10 +165,10 @@ mod tests {
 
     #[test]
     fn pair_hists_equal_one_by_one_adds() {
-        let data: Vec<u32> = (0..5000u32).map(|i| (i * 7919 % 13) * (1 + (i % 97 == 0) as u32 * 400)).collect();
+        let data: Vec<u16> = (0..5000u16).map(|i| (i % 13) * (1 + (i % 97 == 0) as u16 * 400)).collect();
         let (mut on, mut off) = pair_hists(&data);
-        let mut want_on = hist(&data.iter().step_by(2).copied().collect::<Vec<_>>());
-        let mut want_off = hist(&data.iter().skip(1).step_by(2).copied().collect::<Vec<_>>());
+        let mut want_on = hist(&data.iter().step_by(2).map(|&c| c as u32).collect::<Vec<_>>());
+        let mut want_off = hist(&data.iter().skip(1).step_by(2).map(|&c| c as u32).collect::<Vec<_>>());
         for q in [0.0, 37.5, 90.0, 99.0, 100.0] {
             assert_eq!(on.percentile(q), want_on.percentile(q));
             assert_eq!(off.percentile(q), want_off.percentile(q));
@@ -178,7 +191,7 @@ const FAST: usize = 256;
 /// Histograms of the ON (even) and OFF (odd) counts of interleaved planes. Tallies go to two
 /// alternating lanes of fixed arrays, zeros included, so the loop has no data-dependent branch
 /// and consecutive increments of the same bin do not wait on each other.
-pub fn pair_hists(data: &[u32]) -> (CountHist, CountHist) {
+pub fn pair_hists(data: &[u16]) -> (CountHist, CountHist) {
     let mut lanes = [[[0u32; FAST]; 2]; 2]; // [lane][polarity][count]
     let (mut on, mut off) = (CountHist::new(), CountHist::new());
     for (i, pair) in data.chunks_exact(2).enumerate() {
@@ -187,9 +200,9 @@ pub fn pair_hists(data: &[u32]) -> (CountHist, CountHist) {
             if (c as usize) < FAST {
                 lane[pol][c as usize] += 1;
             } else if pol == 0 {
-                on.add(c);
+                on.add(c as u32);
             } else {
-                off.add(c);
+                off.add(c as u32);
             }
         }
     }

@@ -4,7 +4,7 @@
 use crate::column::{Events, Sensor, CHUNK};
 use crate::counts::Counts;
 use crate::error::{Error, Result};
-use crate::percentile::{pair_hists, plane_threshold, CountHist};
+use crate::percentile::plane_threshold;
 use rayon::prelude::*;
 
 /// How a window of events becomes a frame.
@@ -153,10 +153,18 @@ pub fn render_into(
         }
         (Representation::Histogram, FrameMut::U32(out)) => {
             count_into(events, scratch, parallel)?;
+            let counts = &scratch.counts;
             let (on, off) = out.split_at_mut(sensor.pixels());
-            for (px, pair) in scratch.counts.data.chunks_exact(2).enumerate() {
-                on[px] = pair[0];
-                off[px] = pair[1];
+            for (px, pair) in counts.data.chunks_exact(2).enumerate() {
+                on[px] = pair[0] as u32;
+                off[px] = pair[1] as u32;
+            }
+            for &(key, count) in &counts.wrapped {
+                if key % 2 == 0 {
+                    on[key / 2] = count
+                } else {
+                    off[key / 2] = count
+                }
             }
         }
         (Representation::TimeSurface { max_window_ms }, FrameMut::F32(out)) => {
@@ -180,12 +188,7 @@ pub fn render_into(
 }
 
 fn count_into(events: &Events, scratch: &mut Scratch, parallel: bool) -> Result<()> {
-    scratch.counts.clear(parallel);
-    if parallel {
-        scratch.counts.add_parallel(events)
-    } else {
-        scratch.counts.add(events)
-    }
+    scratch.counts.count(events, parallel)
 }
 
 /// Plane value lookup: `min(c, thr) / thr` for every count, cached for the small counts.
@@ -226,20 +229,6 @@ fn to_u8(x: f32) -> u8 {
     (x.clamp(0.0, 1.0) * 255.0) as u8
 }
 
-pub(crate) fn plane_hists(counts: &Counts, parallel: bool) -> (CountHist, CountHist) {
-    if !parallel {
-        return pair_hists(&counts.data);
-    }
-    counts.data.par_chunks(2 * 65536).map(pair_hists).reduce(
-        || (CountHist::new(), CountHist::new()),
-        |mut a, b| {
-            a.0.merge(&b.0);
-            a.1.merge(&b.1);
-            a
-        },
-    )
-}
-
 /// Side of the table of ready-made pixels for small (ON, OFF) count pairs.
 const PAIR_LUT: usize = 32;
 
@@ -257,7 +246,7 @@ fn accumulate_pixel(on: &PlaneNorm, off: &PlaneNorm, c_on: u32, c_off: u32) -> [
 }
 
 pub(crate) fn accumulate_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: bool) {
-    let (mut on, mut off) = plane_hists(counts, parallel);
+    let (mut on, mut off) = counts.hists(parallel);
     let on = PlaneNorm::new(plane_threshold(&mut on, percentile));
     let off = PlaneNorm::new(plane_threshold(&mut off, percentile));
     // Most pixels hold a few events: look their colour up instead of comparing per pixel.
@@ -265,40 +254,58 @@ pub(crate) fn accumulate_frame(counts: &Counts, percentile: f64, out: &mut [u8],
     for (i, px) in table.iter_mut().enumerate() {
         *px = accumulate_pixel(&on, &off, (i / PAIR_LUT) as u32, (i % PAIR_LUT) as u32);
     }
-    let paint = |rgb: &mut [u8], pairs: &[u32]| {
-        for (px, pair) in rgb.chunks_exact_mut(3).zip(pairs.chunks_exact(2)) {
-            let (c_on, c_off) = (pair[0], pair[1]);
-            let colour = if ((c_on | c_off) as usize) < PAIR_LUT {
-                table[c_on as usize * PAIR_LUT + c_off as usize]
-            } else {
-                accumulate_pixel(&on, &off, c_on, c_off)
-            };
-            px.copy_from_slice(&colour);
+    let pixel = |c_on: u32, c_off: u32| {
+        if ((c_on | c_off) as usize) < PAIR_LUT {
+            table[c_on as usize * PAIR_LUT + c_off as usize]
+        } else {
+            accumulate_pixel(&on, &off, c_on, c_off)
         }
     };
-    paint_rows(counts, out, parallel, paint);
+    paint(counts, out, parallel, [255; 3], pixel);
 }
 
 fn countmask_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: bool) {
-    let (mut joint, off) = plane_hists(counts, parallel);
+    let (mut joint, off) = counts.hists(parallel);
     joint.merge(&off);
     let norm = PlaneNorm::new(plane_threshold(&mut joint, percentile));
-    let paint = |rgb: &mut [u8], pairs: &[u32]| {
-        for (px, pair) in rgb.chunks_exact_mut(3).zip(pairs.chunks_exact(2)) {
-            let g = if pair[0] + pair[1] > 0 { 255 } else { 0 };
-            px.copy_from_slice(&[to_u8(norm.value(pair[0])), g, to_u8(norm.value(pair[1]))]);
-        }
+    let pixel = |c_on: u32, c_off: u32| {
+        let g = if c_on + c_off > 0 { 255 } else { 0 };
+        [to_u8(norm.value(c_on)), g, to_u8(norm.value(c_off))]
     };
-    paint_rows(counts, out, parallel, paint);
+    paint(counts, out, parallel, [0; 3], pixel);
 }
 
-/// Runs `paint(rgb_rows, count_rows)` over the frame, in parallel blocks when asked.
-fn paint_rows(counts: &Counts, out: &mut [u8], parallel: bool, paint: impl Fn(&mut [u8], &[u32]) + Sync) {
+/// Writes `pixel(on, off)` for every pixel, in parallel blocks when asked. Runs of four empty
+/// pixels (most of a frame) are filled with `empty` without looking anything up; pixels whose
+/// count wrapped are repainted from their true count.
+fn paint(counts: &Counts, out: &mut [u8], parallel: bool, empty: [u8; 3], pixel: impl Fn(u32, u32) -> [u8; 3] + Sync) {
     const PIXELS: usize = 16384;
+    let block = |(rgb, pairs): (&mut [u8], &[u16])| {
+        let mut quads = rgb.chunks_exact_mut(12).zip(pairs.chunks_exact(8));
+        for (o, c) in &mut quads {
+            if c.iter().all(|&v| v == 0) {
+                for px in o.chunks_exact_mut(3) {
+                    px.copy_from_slice(&empty);
+                }
+            } else {
+                for (px, pair) in o.chunks_exact_mut(3).zip(c.chunks_exact(2)) {
+                    px.copy_from_slice(&pixel(pair[0] as u32, pair[1] as u32));
+                }
+            }
+        }
+        let tail = rgb.len() / 12 * 12;
+        for (px, pair) in rgb[tail..].chunks_exact_mut(3).zip(pairs[tail / 3 * 2..].chunks_exact(2)) {
+            px.copy_from_slice(&pixel(pair[0] as u32, pair[1] as u32));
+        }
+    };
     if parallel {
-        out.par_chunks_mut(3 * PIXELS).zip(counts.data.par_chunks(2 * PIXELS)).for_each(|(o, c)| paint(o, c));
+        out.par_chunks_mut(3 * PIXELS).zip(counts.data.par_chunks(2 * PIXELS)).for_each(block);
     } else {
-        paint(out, &counts.data);
+        block((out, &counts.data));
+    }
+    for &(key, _) in &counts.wrapped {
+        let px = key / 2;
+        out[3 * px..3 * px + 3].copy_from_slice(&pixel(counts.on(px), counts.off(px)));
     }
 }
 
