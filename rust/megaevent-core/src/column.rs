@@ -153,6 +153,15 @@ impl<'a> Column<'a> {
         (self.bytes.as_ptr().wrapping_add(self.offset), self.stride)
     }
 
+    /// How many leading records can be read as 4 bytes from the field's start without leaving
+    /// the buffer (what a 32-bit gather reads for fields of up to 4 bytes).
+    pub(crate) fn gather_safe_len(&self) -> usize {
+        match self.bytes.len().checked_sub(self.offset + 4) {
+            Some(room) if self.len > 0 => self.len.min(room / self.stride + 1),
+            _ => 0,
+        }
+    }
+
     /// The records `start..end` as a column of their own.
     pub fn slice(&self, start: usize, end: usize) -> Column<'a> {
         assert!(start <= end && end <= self.len);

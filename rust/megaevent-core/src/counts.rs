@@ -1,8 +1,9 @@
 //! Per-pixel ON/OFF event counts.
 
-use crate::column::{Events, Field, Sensor, CHUNK};
+use crate::column::{Events, Sensor};
 use crate::error::Result;
-use crate::percentile::{pair_hists, CountHist};
+use crate::keys::for_each_keys;
+use crate::percentile::{CountHist, PairHist};
 use rayon::prelude::*;
 
 /// Streams at least this long on sensors larger than a band are counted band by band.
@@ -136,18 +137,15 @@ impl Counts {
 
     /// Histograms of the non-zero ON and OFF counts.
     pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
-        let (mut on, mut off) = if parallel {
-            self.data.par_chunks(2 * 65536).map(pair_hists).reduce(
-                || (CountHist::new(), CountHist::new()),
-                |mut a, b| {
-                    a.0.merge(&b.0);
-                    a.1.merge(&b.1);
-                    a
-                },
-            )
+        let pairs = if parallel {
+            self.data.par_chunks(2 * 65536).map(PairHist::of).reduce_with(|mut a, b| {
+                a.merge(&b);
+                a
+            })
         } else {
-            pair_hists(&self.data)
+            Some(PairHist::of(&self.data))
         };
+        let (mut on, mut off) = pairs.expect("a sensor has at least one pixel").planes();
         for &(key, count) in &self.wrapped {
             let hist = if key % 2 == 0 { &mut on } else { &mut off };
             hist.remove(self.data[key] as u32);
@@ -176,84 +174,6 @@ fn take_bucket() -> Vec<u16> {
     let mut b = BUCKET_POOL.lock().unwrap_or_else(|e| e.into_inner()).pop().unwrap_or_default();
     b.clear();
     b
-}
-
-/// Computes the keys of events `start..start + keys.len()`; false when one is off the sensor.
-type KeysFn = fn(&Events, usize, &mut [u32], u64, u64) -> bool;
-
-/// The key loop for one layout of (x, y, p) field types: the common layouts (x and y of one
-/// type) read each field with one load, without widening the columns chunk by chunk.
-fn keys_typed<X: Field, P: Field>(events: &Events, start: usize, keys: &mut [u32], w: u64, h: u64) -> bool {
-    assert!(start + keys.len() <= events.len());
-    let ((xb, xs), (yb, ys), (pb, ps)) = (events.x.raw(), events.y.raw(), events.p.raw());
-    let mut outside = false;
-    for (k, key) in keys.iter_mut().enumerate() {
-        let i = start + k;
-        // SAFETY: the columns' records 0..len lie inside their bytes (checked by `Column::new`),
-        // the dtypes are those of `X` and `P` (checked by `typed_keys`), and i < len.
-        let (x, y, off) = unsafe { (X::coord(xb.add(i * xs)), X::coord(yb.add(i * ys)), P::is_off(pb.add(i * ps))) };
-        outside |= (x >= w) | (y >= h);
-        *key = (2 * y.wrapping_mul(w).wrapping_add(x) + off as u64) as u32;
-    }
-    !outside
-}
-
-/// The specialised key loop for the events' field types, if they have one.
-fn typed_keys(events: &Events) -> Option<KeysFn> {
-    fn with_p<X: Field>(pd: crate::Dtype) -> Option<KeysFn> {
-        macro_rules! find {
-            ($($t:ty),+) => { $( if <$t as Field>::DTYPES.contains(&pd) { return Some(keys_typed::<X, $t>); } )+ };
-        }
-        find!(u8, i8, u16, i16, u32, i32, u64, i64);
-        None
-    }
-    let xd = events.x.dtype();
-    if events.y.dtype() != xd {
-        return None;
-    }
-    macro_rules! find {
-        ($($t:ty),+) => { $( if <$t as Field>::DTYPES.contains(&xd) { return with_p::<$t>(events.p.dtype()); } )+ };
-    }
-    find!(u8, i8, u16, i16, u32, i32, u64, i64);
-    None
-}
-
-/// Calls `f` with the count keys `2 * pixel + is_off` of each chunk of events. Bounds are
-/// checked once per chunk (branch-free in the loop); the first offender becomes the error.
-pub(crate) fn for_each_keys(events: &Events, sensor: Sensor, mut f: impl FnMut(&[u32])) -> Result<()> {
-    let (w, h) = (sensor.width as u64, sensor.height as u64);
-    let mut keys = [0u32; CHUNK];
-    let first_outside = |start: usize, n: usize| -> Result<()> {
-        for i in start..start + n {
-            sensor.index(i, events.x.get(i), events.y.get(i))?;
-        }
-        Ok(())
-    };
-    if let Some(typed) = typed_keys(events) {
-        let mut start = 0;
-        while start < events.len() {
-            let n = CHUNK.min(events.len() - start);
-            if !typed(events, start, &mut keys[..n], w, h) {
-                first_outside(start, n)?;
-            }
-            f(&keys[..n]);
-            start += n;
-        }
-        return Ok(());
-    }
-    events.for_each_chunk(|start, xs, ys, ps| {
-        let mut outside = false;
-        for k in 0..xs.len() {
-            let (x, y) = (xs[k] as u64, ys[k] as u64);
-            outside |= (x >= w) | (y >= h);
-            keys[k] = (2 * (y.wrapping_mul(w).wrapping_add(x)) + (ps[k] <= 0) as u64) as u32;
-        }
-        if outside {
-            first_outside(start, xs.len())?;
-        }
-        f(&keys[..xs.len()]);
-        Ok(())
-    })
 }
 
 /// Re-bases the event index of an out-of-bounds error found in a slice of the stream.
@@ -351,7 +271,6 @@ mod tests {
             let p: Vec<u8> = ev.iter().flat_map(|e| enc(pol(e.3), pd)).collect();
             let events =
                 Events::new(Column::dense(&x, cd).unwrap(), Column::dense(&y, cd).unwrap(), None, Column::dense(&p, pd).unwrap()).unwrap();
-            assert!(typed_keys(&events).is_some());
             let c = Counts::from_events(&events, sensor).unwrap();
             assert_eq!((0..want.len()).map(|k| c.get(k)).collect::<Vec<_>>(), want, "{cd:?} {pd:?}");
         }

@@ -11,6 +11,7 @@ pub mod counts;
 pub mod error;
 pub mod i2e;
 pub mod imaging;
+mod keys;
 pub mod noise;
 pub mod percentile;
 pub mod render;

@@ -164,16 +164,22 @@ mod tests {
     }
 
     #[test]
-    fn pair_hists_equal_one_by_one_adds() {
-        let data: Vec<u16> = (0..5000u16).map(|i| (i % 13) * (1 + (i % 97 == 0) as u16 * 400)).collect();
-        let (mut on, mut off) = pair_hists(&data);
+    fn pair_hist_planes_equal_one_by_one_adds() {
+        let mut data: Vec<u16> = (0..5002u16).map(|i| (i % 13) * (1 + (i % 97 == 0) as u16 * 400)).collect();
+        data[1000..1400].fill(0); // empty runs are skipped, not lost
+        (data[2000], data[2001], data[2002]) = (31, 31, 32); // both sides of the table's edge
+        let (mut on, mut off) = PairHist::of(&data).planes();
         let mut want_on = hist(&data.iter().step_by(2).map(|&c| c as u32).collect::<Vec<_>>());
         let mut want_off = hist(&data.iter().skip(1).step_by(2).map(|&c| c as u32).collect::<Vec<_>>());
         for q in [0.0, 37.5, 90.0, 99.0, 100.0] {
             assert_eq!(on.percentile(q), want_on.percentile(q));
             assert_eq!(off.percentile(q), want_off.percentile(q));
         }
-        assert_eq!((on.len(), off.len(), on.max()), (want_on.len(), want_off.len(), want_on.max()));
+        assert_eq!((on.len(), off.len(), on.max(), off.max()), (want_on.len(), want_off.len(), want_on.max(), want_off.max()));
+        let mut halves = PairHist::of(&data[..2000]);
+        halves.merge(&PairHist::of(&data[2000..]));
+        let (mut on2, _) = halves.planes();
+        assert_eq!(on2.percentile(99.0), want_on.percentile(99.0));
     }
 
     #[test]
@@ -185,39 +191,77 @@ mod tests {
     }
 }
 
-/// Counts below this are tallied in fixed arrays on the fast path of [`pair_hists`].
-const FAST: usize = 256;
+/// Pairs with both counts below this are tallied in [`PairHist`]'s table (and painted from a
+/// table of ready-made pixels); the rest are kept aside.
+pub const PAIR: usize = 32;
 
-/// Histograms of the ON (even) and OFF (odd) counts of interleaved planes. Tallies go to two
-/// alternating lanes of fixed arrays, zeros included, so the loop has no data-dependent branch
-/// and consecutive increments of the same bin do not wait on each other.
-pub fn pair_hists(data: &[u16]) -> (CountHist, CountHist) {
-    let mut lanes = [[[0u32; FAST]; 2]; 2]; // [lane][polarity][count]
-    let (mut on, mut off) = (CountHist::new(), CountHist::new());
-    for (i, pair) in data.chunks_exact(2).enumerate() {
-        let lane = &mut lanes[i & 1];
-        for (pol, &c) in pair.iter().enumerate() {
-            if (c as usize) < FAST {
-                lane[pol][c as usize] += 1;
-            } else if pol == 0 {
-                on.add(c as u32);
+/// Joint histogram of the (ON, OFF) count pairs of interleaved planes: one tally per pixel
+/// instead of one per polarity, and the table index is the one painting looks up.
+#[derive(Clone, Debug)]
+pub struct PairHist {
+    bins: Vec<u64>,
+    /// Pairs with a count of `PAIR` or more.
+    big: Vec<(u32, u32)>,
+}
+
+impl PairHist {
+    /// Tallies every pixel of `data` (`[on, off]` pairs). Four alternating lanes keep runs of
+    /// equal pairs (empty background) from waiting on each other's increments, and runs of four
+    /// empty pixels are skipped outright.
+    pub fn of(data: &[u16]) -> Self {
+        let mut lanes = vec![[0u32; PAIR * PAIR]; 4];
+        let mut big = Vec::new();
+        let mut empty = 0u64;
+        let mut quads = data.chunks_exact(8);
+        let mut tally = |lane: usize, on: u16, off: u16| {
+            if ((on | off) as usize) < PAIR {
+                lanes[lane][on as usize * PAIR + off as usize] += 1;
             } else {
-                off.add(c as u32);
+                big.push((on as u32, off as u32));
+            }
+        };
+        for q in &mut quads {
+            if q.iter().all(|&c| c == 0) {
+                empty += 4;
+                continue;
+            }
+            for k in 0..4 {
+                tally(k, q[2 * k], q[2 * k + 1]);
             }
         }
-    }
-    for (pol, hist) in [&mut on, &mut off].into_iter().enumerate() {
-        let top = (1..FAST).rev().find(|&c| lanes[0][pol][c] + lanes[1][pol][c] > 0).unwrap_or(0);
-        if hist.small.len() <= top {
-            hist.small.resize(top + 1, 0);
+        for pair in quads.remainder().chunks_exact(2) {
+            tally(0, pair[0], pair[1]);
         }
-        for c in 1..=top {
-            let k = (lanes[0][pol][c] + lanes[1][pol][c]) as u64;
-            hist.small[c] += k;
-            hist.n += k;
-        }
+        let mut bins: Vec<u64> = (0..PAIR * PAIR).map(|i| lanes.iter().map(|l| l[i] as u64).sum()).collect();
+        bins[0] += empty;
+        PairHist { bins, big }
     }
-    (on, off)
+
+    pub fn merge(&mut self, other: &PairHist) {
+        for (a, b) in self.bins.iter_mut().zip(&other.bins) {
+            *a += b;
+        }
+        self.big.extend_from_slice(&other.big);
+    }
+
+    /// The histograms of the non-zero ON and of the non-zero OFF counts.
+    pub fn planes(&self) -> (CountHist, CountHist) {
+        let (mut on, mut off) = (CountHist::new(), CountHist::new());
+        on.small.resize(PAIR, 0);
+        off.small.resize(PAIR, 0);
+        for (i, &k) in self.bins.iter().enumerate() {
+            on.small[i / PAIR] += k;
+            off.small[i % PAIR] += k;
+        }
+        (on.small[0], off.small[0]) = (0, 0);
+        on.n = on.small.iter().sum();
+        off.n = off.small.iter().sum();
+        for &(a, b) in &self.big {
+            on.add(a);
+            off.add(b);
+        }
+        (on, off)
+    }
 }
 
 impl CountHist {
