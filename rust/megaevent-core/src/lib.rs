@@ -13,6 +13,7 @@ pub mod i2e;
 pub mod imaging;
 mod keys;
 pub mod noise;
+mod paint;
 pub mod percentile;
 pub mod render;
 pub mod rng;

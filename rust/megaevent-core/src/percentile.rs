@@ -205,35 +205,29 @@ pub struct PairHist {
 }
 
 impl PairHist {
-    /// Tallies every pixel of `data` (`[on, off]` pairs). Four alternating lanes keep runs of
-    /// equal pairs (empty background) from waiting on each other's increments, and runs of four
-    /// empty pixels are skipped outright.
+    /// Tallies every pixel of `data` (`[on, off]` pairs), empty ones included (bin 0 is left
+    /// out of the planes): skipping them costs more in mispredicted branches than it saves.
+    /// Four alternating lanes keep runs of equal pairs from waiting on each other's increments.
     pub fn of(data: &[u16]) -> Self {
-        let mut lanes = vec![[0u32; PAIR * PAIR]; 4];
+        let mut lanes = [[0u32; PAIR * PAIR]; 4];
         let mut big = Vec::new();
-        let mut empty = 0u64;
         let mut quads = data.chunks_exact(8);
-        let mut tally = |lane: usize, on: u16, off: u16| {
+        let mut tally = |lane: &mut [u32; PAIR * PAIR], on: u16, off: u16| {
             if ((on | off) as usize) < PAIR {
-                lanes[lane][on as usize * PAIR + off as usize] += 1;
+                lane[on as usize * PAIR + off as usize] += 1;
             } else {
                 big.push((on as u32, off as u32));
             }
         };
         for q in &mut quads {
-            if q.iter().all(|&c| c == 0) {
-                empty += 4;
-                continue;
-            }
-            for k in 0..4 {
-                tally(k, q[2 * k], q[2 * k + 1]);
+            for (k, lane) in lanes.iter_mut().enumerate() {
+                tally(lane, q[2 * k], q[2 * k + 1]);
             }
         }
         for pair in quads.remainder().chunks_exact(2) {
-            tally(0, pair[0], pair[1]);
+            tally(&mut lanes[0], pair[0], pair[1]);
         }
-        let mut bins: Vec<u64> = (0..PAIR * PAIR).map(|i| lanes.iter().map(|l| l[i] as u64).sum()).collect();
-        bins[0] += empty;
+        let bins = (0..PAIR * PAIR).map(|i| lanes.iter().map(|l| l[i] as u64).sum()).collect();
         PairHist { bins, big }
     }
 

@@ -4,8 +4,8 @@
 use crate::column::{Events, Sensor, CHUNK};
 use crate::counts::Counts;
 use crate::error::{Error, Result};
+use crate::paint::paint;
 use crate::percentile::plane_threshold;
-use rayon::prelude::*;
 
 /// How a window of events becomes a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -229,9 +229,6 @@ fn to_u8(x: f32) -> u8 {
     (x.clamp(0.0, 1.0) * 255.0) as u8
 }
 
-/// Side of the table of ready-made pixels for small (ON, OFF) count pairs.
-const PAIR_LUT: usize = 32;
-
 /// The accumulate pixel of one (ON, OFF) count pair.
 #[inline]
 fn accumulate_pixel(on: &PlaneNorm, off: &PlaneNorm, c_on: u32, c_off: u32) -> [u8; 3] {
@@ -249,19 +246,7 @@ pub(crate) fn accumulate_frame(counts: &Counts, percentile: f64, out: &mut [u8],
     let (mut on, mut off) = counts.hists(parallel);
     let on = PlaneNorm::new(plane_threshold(&mut on, percentile));
     let off = PlaneNorm::new(plane_threshold(&mut off, percentile));
-    // Most pixels hold a few events: look their colour up instead of comparing per pixel.
-    let mut table = [[0u8; 3]; PAIR_LUT * PAIR_LUT];
-    for (i, px) in table.iter_mut().enumerate() {
-        *px = accumulate_pixel(&on, &off, (i / PAIR_LUT) as u32, (i % PAIR_LUT) as u32);
-    }
-    let pixel = |c_on: u32, c_off: u32| {
-        if ((c_on | c_off) as usize) < PAIR_LUT {
-            table[c_on as usize * PAIR_LUT + c_off as usize]
-        } else {
-            accumulate_pixel(&on, &off, c_on, c_off)
-        }
-    };
-    paint(counts, out, parallel, [255; 3], pixel);
+    paint(counts, out, parallel, |c_on, c_off| accumulate_pixel(&on, &off, c_on, c_off));
 }
 
 fn countmask_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: bool) {
@@ -272,41 +257,7 @@ fn countmask_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: b
         let g = if c_on + c_off > 0 { 255 } else { 0 };
         [to_u8(norm.value(c_on)), g, to_u8(norm.value(c_off))]
     };
-    paint(counts, out, parallel, [0; 3], pixel);
-}
-
-/// Writes `pixel(on, off)` for every pixel, in parallel blocks when asked. Runs of four empty
-/// pixels (most of a frame) are filled with `empty` without looking anything up; pixels whose
-/// count wrapped are repainted from their true count.
-fn paint(counts: &Counts, out: &mut [u8], parallel: bool, empty: [u8; 3], pixel: impl Fn(u32, u32) -> [u8; 3] + Sync) {
-    const PIXELS: usize = 16384;
-    let block = |(rgb, pairs): (&mut [u8], &[u16])| {
-        let mut quads = rgb.chunks_exact_mut(12).zip(pairs.chunks_exact(8));
-        for (o, c) in &mut quads {
-            if c.iter().all(|&v| v == 0) {
-                for px in o.chunks_exact_mut(3) {
-                    px.copy_from_slice(&empty);
-                }
-            } else {
-                for (px, pair) in o.chunks_exact_mut(3).zip(c.chunks_exact(2)) {
-                    px.copy_from_slice(&pixel(pair[0] as u32, pair[1] as u32));
-                }
-            }
-        }
-        let tail = rgb.len() / 12 * 12;
-        for (px, pair) in rgb[tail..].chunks_exact_mut(3).zip(pairs[tail / 3 * 2..].chunks_exact(2)) {
-            px.copy_from_slice(&pixel(pair[0] as u32, pair[1] as u32));
-        }
-    };
-    if parallel {
-        out.par_chunks_mut(3 * PIXELS).zip(counts.data.par_chunks(2 * PIXELS)).for_each(block);
-    } else {
-        block((out, &counts.data));
-    }
-    for &(key, _) in &counts.wrapped {
-        let px = key / 2;
-        out[3 * px..3 * px + 3].copy_from_slice(&pixel(counts.on(px), counts.off(px)));
-    }
+    paint(counts, out, parallel, pixel);
 }
 
 /// Latest timestamp per pixel and polarity (`[2 * px]` ON, `[2 * px + 1]` OFF), `i64::MIN` if none.
@@ -405,6 +356,24 @@ pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: i64) 
     Ok(buf)
 }
 
+/// Asks for transparent huge pages on a large, still untouched buffer, as NumPy does for its
+/// own arrays: a stack of frames is written once, and faulting it in 4 KiB at a time cost a
+/// tenth of the windowed rendering here.
+fn huge_pages<T>(v: &[T]) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let (start, end) = (v.as_ptr() as usize, v.as_ptr() as usize + std::mem::size_of_val(v));
+        let (lo, hi) = (start.next_multiple_of(HUGE), end / HUGE * HUGE);
+        if hi >= lo + 2 * HUGE {
+            // SAFETY: advice only, on whole pages inside the buffer; failure changes nothing.
+            unsafe { libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = v;
+}
+
 /// An owned frame buffer of any element type.
 #[derive(Debug, Clone, PartialEq)]
 pub enum FrameBuf {
@@ -415,11 +384,17 @@ pub enum FrameBuf {
 
 impl FrameBuf {
     pub fn zeros(dtype: FrameDtype, len: usize) -> Self {
-        match dtype {
+        let buf = match dtype {
             FrameDtype::U8 => FrameBuf::U8(vec![0; len]),
             FrameDtype::U32 => FrameBuf::U32(vec![0; len]),
             FrameDtype::F32 => FrameBuf::F32(vec![0.0; len]),
+        };
+        match &buf {
+            FrameBuf::U8(v) => huge_pages(v),
+            FrameBuf::U32(v) => huge_pages(v),
+            FrameBuf::F32(v) => huge_pages(v),
         }
+        buf
     }
 
     pub fn as_mut(&mut self) -> FrameMut<'_> {
