@@ -91,9 +91,14 @@ impl Counts {
         let replay = |(band, plane): (usize, &mut [u16])| -> Vec<usize> {
             plane.fill(0);
             let mut wraps = Vec::new();
-            for part in &buckets {
-                for &k in &part[band] {
-                    bump(&mut plane[k as usize], band * BAND_KEYS + k as usize, &mut wraps);
+            let base = band * BAND_KEYS;
+            match <&mut [u16; BAND_KEYS]>::try_from(&mut *plane) {
+                // A whole band: a u16 key always indexes it, so the loop has no bounds check.
+                Ok(full) => {
+                    buckets.iter().flat_map(|part| &part[band]).for_each(|&k| bump(&mut full[k as usize], base + k as usize, &mut wraps))
+                }
+                Err(_) => {
+                    buckets.iter().flat_map(|part| &part[band]).for_each(|&k| bump(&mut plane[k as usize], base + k as usize, &mut wraps))
                 }
             }
             wraps
