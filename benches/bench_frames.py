@@ -74,6 +74,9 @@ def single_frame(repeat):
         row("megaevent countmask (vs countmask)", t_me_cm, n, t_ecv_cm)
     row("numpy accumulate", t_np, n)
     row("megaevent accumulate (vs numpy)", t_me, n, t_np)
+    raw = ev.view(np.uint8)[: ev.nbytes // 8 * 8].view(np.uint64)
+    t_read = best(lambda: raw.max(), repeat)
+    print(f"  {'reading the records once (NumPy max)':<34} {t_read * 1e3:9.2f} ms   {ev.nbytes / t_read / 1e9:.1f} GB/s: the floor of any pass")
     return results
 
 
@@ -88,6 +91,19 @@ def windowed(repeat, seconds):
     out_bytes = k * h * w * 3
     row("megaevent render_windows", t_me, n)
     print(f"  {'':<34} {k / t_me:9.0f} frames/s, output {out_bytes / t_me / 1e9:.2f} GB/s written")
+    # The memory floor: stream the event records in once and write the frame bytes once into
+    # fresh memory (NumPy's own vectorised passes), measured now on this machine.
+    raw = ev.view(np.uint8)[: ev.nbytes // 8 * 8].view(np.uint64)
+    t_read = best(lambda: raw.max(), repeat)
+    t_write = best(lambda: np.ones(out_bytes, np.uint8), repeat)
+    floor = t_read + t_write
+    print(f"  {'memory floor (read events + write frames)':<34} {floor * 1e3:9.2f} ms   read {ev.nbytes / t_read / 1e9:.1f} GB/s, write {out_bytes / t_write / 1e9:.1f} GB/s")
+    print(f"  {'megaevent / memory floor':<34} {t_me / floor:9.2f}x")
+    # Per-call overhead: the same frames from one call per window.
+    some = table[: min(k, 200)]
+    t_calls = best(lambda: [frames.accumulate(ev[b:e], (w, h)) for b, e, _, _ in some], 1) * k / len(some)
+    row("one frames.accumulate call per window", t_calls, n)
+    row("megaevent (vs one call per window)", t_me, n, t_calls)
     t_np = best(lambda: [ref.accumulate(ev[b:e], w, h) for b, e, _, _ in table], 1)
     row("numpy, window by window", t_np, n)
     row("megaevent (vs numpy)", t_me, n, t_np)
