@@ -87,6 +87,33 @@ def test_large_stream_parallel_path_is_bit_exact():
     np.testing.assert_array_equal(frames.accumulate(ev, (1280, 720)), ref.accumulate(ev, 1280, 720))
 
 
+@pytest.mark.parametrize("coord, polarity", [("i4", "bool"), ("u8", "pm1"), ("i2", "int64")])
+def test_partitioned_count_is_bit_exact_for_other_field_types(coord, polarity):
+    # 300k events on a sensor whose last band is partial: the band-partitioned count, through
+    # the gather (4-byte fields), the typed (8-byte) and the mixed-width record layouts.
+    ev = stream(np.random.default_rng(5), 333, 301, 300_000, coord=coord, polarity=polarity)
+    np.testing.assert_array_equal(frames.histogram(ev, (333, 301)), np.stack(ref.counts(ev, 333, 301)))
+    np.testing.assert_array_equal(frames.countmask(ev, (333, 301)), ref.countmask(ev, 333, 301))
+
+
+@pytest.mark.parametrize("n_other", [5_000, 300_000])
+def test_pixels_past_65535_events_keep_their_true_count(n_other):
+    # Counts are kept modulo 2^16 with wrapped pixels aside; a pixel with 3 * 65536 + 7 ON and
+    # 70,000 OFF events must still normalise, paint and histogram exactly, on the direct
+    # (small stream) and the partitioned (large stream) count.
+    rng = np.random.default_rng(6)
+    ev = stream(rng, 260, 200, n_other)
+    n_on, n_off = 3 * 65536 + 7, 70_000
+    hot = make_events(np.full(n_on + n_off, 5), np.full(n_on + n_off, 9), np.arange(n_on + n_off), np.r_[np.ones(n_on), np.zeros(n_off)])
+    both = np.concatenate([make_events(ev["x"], ev["y"], ev["t"], ev["p"]), hot])
+    hist = frames.histogram(both, (260, 200))
+    assert hist[0, 9, 5] > 3 * 65536 and hist[1, 9, 5] > 65536
+    np.testing.assert_array_equal(hist, np.stack(ref.counts(both, 260, 200)))
+    for q in (99.0, 100.0):
+        np.testing.assert_array_equal(frames.accumulate(both, (260, 200), q), ref.accumulate(both, 260, 200, q))
+        np.testing.assert_array_equal(frames.countmask(both, (260, 200), q), ref.countmask(both, 260, 200, q))
+
+
 def test_hot_pixel_beyond_histogram_range_is_normalised_exactly():
     rng = np.random.default_rng(4)
     ev = stream(rng, 20, 10, 5000)
