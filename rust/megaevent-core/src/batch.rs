@@ -2,12 +2,12 @@
 
 use crate::column::{Events, Sensor};
 use crate::error::Result;
-use crate::render::{render_into, FrameBuf, Representation, Scratch};
+use crate::render::{render_into, with_scratch, FrameBuf, Representation};
 use crate::window::Window;
 use rayon::prelude::*;
 
 /// Renders each window into a stacked `(K, *frame_shape)` buffer. Each window is rendered by one
-/// thread with its own scratch planes, so the output is the same whatever the thread count.
+/// thread with that thread's scratch planes, so the output is the same whatever the thread count.
 pub fn render_windows(rep: Representation, events: &Events, sensor: Sensor, windows: &[Window]) -> Result<FrameBuf> {
     rep.validate()?;
     if rep.needs_time() {
@@ -17,14 +17,13 @@ pub fn render_windows(rep: Representation, events: &Events, sensor: Sensor, wind
     let mut buf = FrameBuf::zeros(rep.dtype(), len * windows.len());
     macro_rules! run {
         ($v:expr, $variant:ident) => {
-            $v.par_chunks_mut(len.max(1)).zip(windows.par_iter()).try_for_each_init(
-                || Scratch::new(sensor),
-                |scratch, (frame, w)| {
-                    let ev = events.slice(w.begin, w.end);
+            $v.par_chunks_mut(len.max(1)).zip(windows.par_iter()).try_for_each(|(frame, w)| {
+                let ev = events.slice(w.begin, w.end);
+                with_scratch(sensor, |scratch| {
                     render_into(rep, &ev, sensor, w.t_end, scratch, crate::render::FrameMut::$variant(frame), false)
-                        .map_err(|e| crate::counts::offset_index(e, w.begin))
-                },
-            )
+                })
+                .map_err(|e| crate::counts::offset_index(e, w.begin))
+            })
         };
     }
     match &mut buf {

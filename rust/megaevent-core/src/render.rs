@@ -339,21 +339,29 @@ fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec<f64>, out:
 
 /// Renders one window into a freshly allocated buffer (convenience for single frames).
 pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: i64) -> Result<FrameBuf> {
-    thread_local! {
-        // Repeated single-frame calls reuse their planes instead of faulting in fresh pages.
-        static SCRATCH: std::cell::RefCell<Option<Scratch>> = const { std::cell::RefCell::new(None) };
-    }
     let len = rep.frame_len(sensor);
     let mut buf = FrameBuf::zeros(rep.dtype(), len);
-    SCRATCH.with(|cell| {
-        let mut cell = cell.borrow_mut();
-        let scratch = match cell.as_mut() {
-            Some(s) if s.counts.sensor == sensor => s,
-            _ => cell.insert(Scratch::new(sensor)),
-        };
-        render_into(rep, events, sensor, t_end, scratch, buf.as_mut(), true)
-    })?;
+    with_scratch(sensor, |scratch| render_into(rep, events, sensor, t_end, scratch, buf.as_mut(), true))?;
     Ok(buf)
+}
+
+/// Runs `f` with this thread's scratch planes for `sensor`, so frame after frame (and call after
+/// call) reuses them instead of faulting in fresh pages. A thread already inside `f` (a rayon
+/// worker that stole a job while waiting) gets fresh planes rather than a double borrow.
+pub(crate) fn with_scratch<R>(sensor: Sensor, f: impl FnOnce(&mut Scratch) -> R) -> R {
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<Option<Scratch>> = const { std::cell::RefCell::new(None) };
+    }
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut cell) => {
+            let scratch = match cell.as_mut() {
+                Some(s) if s.counts.sensor == sensor => s,
+                _ => cell.insert(Scratch::new(sensor)),
+            };
+            f(scratch)
+        }
+        Err(_) => f(&mut Scratch::new(sensor)),
+    })
 }
 
 /// Asks for transparent huge pages on a large, still untouched buffer, as NumPy does for its
@@ -446,6 +454,14 @@ mod tests {
     fn countmask_marks_green_where_any_event_fell() {
         let f = frame_u8(Representation::CountMask { percentile: 99.0 }, &[(0, 0, 0, 1), (1, 0, 1, 0)], 3, 1);
         assert_eq!(f, vec![255, 255, 0, 0, 255, 255, 0, 0, 0]);
+    }
+
+    #[test]
+    fn a_thread_rendering_inside_a_render_gets_fresh_planes() {
+        // What a rayon worker does when it steals another frame's job while waiting on its own.
+        let sensor = Sensor::new(3, 1).unwrap();
+        let outer = with_scratch(sensor, |_| frame_u8(Representation::Accumulate { percentile: 99.0 }, &[(1, 0, 0, 0)], 3, 1));
+        assert_eq!(outer, vec![255, 255, 255, 0, 0, 255, 255, 255, 255]);
     }
 
     #[test]
