@@ -85,11 +85,16 @@ mod simd {
             0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
         );
         let join = _mm256_setr_epi32(0, 1, 2, 4, 5, 6, 3, 7);
+        // Eight empty pixels, packed: most of a window is background, and storing this skips
+        // the gather.
+        let empty = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(_mm256_set1_epi32(table.0[0] as i32), pack), join);
         let mut px = 0;
         // A group stores 32 bytes for 24, so it needs 3 more pixels of room behind it.
         while px + 11 <= n {
             let v = _mm256_loadu_si256(pairs.as_ptr().add(2 * px) as *const __m256i);
-            if _mm256_testz_si256(v, big) == 1 {
+            if _mm256_testz_si256(v, v) == 1 {
+                _mm256_storeu_si256(rgb.as_mut_ptr().add(3 * px) as *mut __m256i, empty);
+            } else if _mm256_testz_si256(v, big) == 1 {
                 let idx = _mm256_add_epi32(_mm256_slli_epi32::<5>(_mm256_and_si256(v, low)), _mm256_srli_epi32::<16>(v));
                 let words = _mm256_i32gather_epi32::<4>(table.0.as_ptr() as *const i32, idx);
                 let packed = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(words, pack), join);
@@ -124,7 +129,8 @@ mod tests {
     #[test]
     fn every_pixel_gets_the_colour_of_its_pair_at_any_length() {
         for n in [0usize, 1, 7, 8, 10, 11, 12, 19, 64, 1001] {
-            let pairs: Vec<u16> = (0..2 * n).map(|i| ((i * 37 + i / 7) % 45) as u16 * if i % 97 == 5 { 900 } else { 1 }).collect();
+            let mut pairs: Vec<u16> = (0..2 * n).map(|i| ((i * 37 + i / 7) % 45) as u16 * if i % 97 == 5 { 900 } else { 1 }).collect();
+            pairs[n / 3..n].fill(0); // runs of empty pixels
             let mut rgb = vec![0xAAu8; 3 * n];
             paint_block(&mut rgb, &pairs, &PairTable::new(&code), &code);
             let want: Vec<u8> = pairs.chunks(2).flat_map(|p| code(p[0] as u32, p[1] as u32)).collect();

@@ -195,6 +195,11 @@ mod tests {
 /// table of ready-made pixels); the rest are kept aside.
 pub const PAIR: usize = 32;
 
+/// Tally lanes of [`PairHist::of`]: as many as pixels in one vector step, so a run of equal
+/// pairs (the empty background) increments each lane's bin once a step. 32 KiB, inside L1d.
+const LANES: usize = 8;
+type Lanes = [[u32; PAIR * PAIR]; LANES];
+
 /// Joint histogram of the (ON, OFF) count pairs of interleaved planes: one tally per pixel
 /// instead of one per polarity, and the table index is the one painting looks up.
 #[derive(Clone, Debug)]
@@ -205,13 +210,13 @@ pub struct PairHist {
 }
 
 impl PairHist {
-    /// Tallies every pixel of `data` (`[on, off]` pairs), empty ones included (bin 0 is left
-    /// out of the planes): skipping them costs more in mispredicted branches than it saves.
-    /// Four alternating lanes keep runs of equal pairs from waiting on each other's increments.
+    /// Tallies every pixel of `data` (`[on, off]` pairs); bin 0 (empty pixels) is left out of the
+    /// planes. Alternating lanes keep runs of equal pairs from waiting on each other's increments.
     pub fn of(data: &[u16]) -> Self {
-        let mut lanes = [[0u32; PAIR * PAIR]; 4];
+        let mut lanes = [[0u32; PAIR * PAIR]; LANES];
         let mut big = Vec::new();
-        let mut quads = data.chunks_exact(8);
+        let done = simd::tally(data, &mut lanes, &mut big);
+        let mut groups = data[2 * done..].chunks_exact(2 * LANES);
         let mut tally = |lane: &mut [u32; PAIR * PAIR], on: u16, off: u16| {
             if ((on | off) as usize) < PAIR {
                 lane[on as usize * PAIR + off as usize] += 1;
@@ -219,12 +224,12 @@ impl PairHist {
                 big.push((on as u32, off as u32));
             }
         };
-        for q in &mut quads {
+        for g in &mut groups {
             for (k, lane) in lanes.iter_mut().enumerate() {
-                tally(lane, q[2 * k], q[2 * k + 1]);
+                tally(lane, g[2 * k], g[2 * k + 1]);
             }
         }
-        for pair in quads.remainder().chunks_exact(2) {
+        for pair in groups.remainder().chunks_exact(2) {
             tally(&mut lanes[0], pair[0], pair[1]);
         }
         let bins = (0..PAIR * PAIR).map(|i| lanes.iter().map(|l| l[i] as u64).sum()).collect();
@@ -269,5 +274,65 @@ impl CountHist {
         }
         self.big.extend_from_slice(&other.big);
         self.n += other.n;
+    }
+}
+
+/// Table indices of eight pixels at a time (AVX2). Eight empty pixels are one test and one
+/// tally: empty runs are long in real windows (a quarter of a DAVIS window's pixels have events),
+/// so the branch predicts well, where per-pixel skipping in scalar code did not.
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use super::{Lanes, LANES, PAIR};
+    use std::arch::x86_64::*;
+
+    /// Tallies a leading run of the pixels of `data` and returns how many; pairs off the table
+    /// go to `big`.
+    pub(super) fn tally(data: &[u16], lanes: &mut Lanes, big: &mut Vec<(u32, u32)>) -> usize {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return 0;
+        }
+        // SAFETY: AVX2 is present; loads stay inside `data` by the loop bound.
+        unsafe { tally_avx2(data, lanes, big) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn tally_avx2(data: &[u16], lanes: &mut Lanes, big: &mut Vec<(u32, u32)>) -> usize {
+        let low = _mm256_set1_epi32(0xFFFF);
+        let off_table = _mm256_set1_epi32(!((PAIR as u32 - 1) | ((PAIR as u32 - 1) << 16)) as i32);
+        let mut idx = [0u32; 8];
+        let mut px = 0;
+        while px + 8 <= data.len() / 2 {
+            let v = _mm256_loadu_si256(data.as_ptr().add(2 * px) as *const __m256i);
+            if _mm256_testz_si256(v, v) == 1 {
+                lanes[0][0] += 8;
+            } else if _mm256_testz_si256(v, off_table) == 1 {
+                let i = _mm256_add_epi32(_mm256_slli_epi32::<5>(_mm256_and_si256(v, low)), _mm256_srli_epi32::<16>(v));
+                _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, i);
+                for (k, &i) in idx.iter().enumerate() {
+                    // Every index is below PAIR * PAIR; the mask says so to the compiler.
+                    lanes[k % LANES][i as usize & (PAIR * PAIR - 1)] += 1;
+                }
+            } else {
+                for pair in data[2 * px..2 * px + 16].chunks_exact(2) {
+                    let (on, off) = (pair[0] as usize, pair[1] as usize);
+                    if (on | off) < PAIR {
+                        lanes[0][on * PAIR + off] += 1;
+                    } else {
+                        big.push((on as u32, off as u32));
+                    }
+                }
+            }
+            px += 8;
+        }
+        px
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+mod simd {
+    use super::Lanes;
+
+    pub(super) fn tally(_: &[u16], _: &mut Lanes, _: &mut Vec<(u32, u32)>) -> usize {
+        0
     }
 }
