@@ -10,6 +10,13 @@ use crate::error::Result;
 /// Computes the keys of events `start..start + keys.len()`; false when one is off the sensor.
 type KeysFn = fn(&Events, usize, &mut [u32], u64, u64) -> bool;
 
+/// `2 * (y * w + x) + off`, wrapping: an event off the sensor makes a meaningless key that the
+/// bounds flag of its chunk discards, never an overflow.
+#[inline(always)]
+fn key_of(x: u64, y: u64, w: u64, off: bool) -> u32 {
+    y.wrapping_mul(w).wrapping_add(x).wrapping_mul(2).wrapping_add(off as u64) as u32
+}
+
 /// The key loop for one layout of (x, y, p) field types: x and y of one type, each field read
 /// with one load.
 fn keys_typed<X: Field, P: Field>(events: &Events, start: usize, keys: &mut [u32], w: u64, h: u64) -> bool {
@@ -22,7 +29,7 @@ fn keys_typed<X: Field, P: Field>(events: &Events, start: usize, keys: &mut [u32
         // the dtypes are those of `X` and `P` (checked by `typed_keys`), and i < len.
         let (x, y, off) = unsafe { (X::coord(xb.add(i * xs)), X::coord(yb.add(i * ys)), P::is_off(pb.add(i * ps))) };
         outside |= (x >= w) | (y >= h);
-        *key = (2 * y.wrapping_mul(w).wrapping_add(x) + off as u64) as u32;
+        *key = key_of(x, y, w, off);
     }
     !outside
 }
@@ -81,7 +88,7 @@ pub(crate) fn for_each_keys(events: &Events, sensor: Sensor, mut f: impl FnMut(&
         for k in 0..xs.len() {
             let (x, y) = (xs[k] as u64, ys[k] as u64);
             outside |= (x >= w) | (y >= h);
-            keys[k] = (2 * (y.wrapping_mul(w).wrapping_add(x)) + (ps[k] <= 0) as u64) as u32;
+            keys[k] = key_of(x, y, w, ps[k] <= 0);
         }
         if outside {
             first_outside(start, xs.len())?;
@@ -221,7 +228,7 @@ mod gather {
                 let p = scalar(&self.p, i) as i32;
                 inside &= x < self.w && y < self.h;
                 let off = if self.p.signed { p <= 0 } else { p == 0 };
-                keys[k] = (2 * y.wrapping_mul(self.w).wrapping_add(x)).wrapping_add(off as u32);
+                keys[k] = super::key_of(x as u64, y as u64, self.w as u64, off);
             }
             inside
         }
