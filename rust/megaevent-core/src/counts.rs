@@ -9,8 +9,9 @@ use rayon::prelude::*;
 /// Streams at least this long on sensors larger than a band are counted band by band.
 const PARTITION_MIN_EVENTS: usize = 1 << 18;
 
-/// Pixels per band of the partitioned count: a band's u16 counts are 32 KiB, inside one core's
-/// L1d, where a random increment costs a third of one into L2 (measured here: 0.55 ns vs 1.5 ns).
+/// Pixels per band of the partitioned count: a band's u16 counts are 128 KiB, inside one core's
+/// L2, and a key inside a band fits a u16. Bands of 8 Ki pixels (32 KiB, in L1d) replay faster,
+/// but filing keys into four times as many buckets cost more than that saved (measured here).
 const BAND_PIXELS: usize = 1 << 15;
 const BAND_KEYS: usize = 2 * BAND_PIXELS;
 
@@ -68,7 +69,7 @@ impl Counts {
     /// Counting without private planes or atomics. Pass 1 (parallel over slices of the stream)
     /// turns each event into a key and files it in the bucket of its band of [`BAND_PIXELS`];
     /// pass 2 (parallel over bands) replays each band's keys into its slice of the planes, which
-    /// stays in L1 instead of scattering over the whole sensor.
+    /// stays in L2 instead of scattering over the whole sensor.
     fn count_partitioned(&mut self, events: &Events, threads: usize) -> Result<Vec<usize>> {
         let sensor = self.sensor;
         let n = events.len();
