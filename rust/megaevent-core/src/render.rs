@@ -225,14 +225,14 @@ impl PlaneNorm {
 /// A [0, 1] value on the 0..255 scale, clipped and truncated like
 /// `(np.clip(x, 0, 1) * np.float32(255)).astype(np.uint8)`.
 #[inline]
-fn to_u8(x: f32) -> u8 {
+pub(crate) fn to_u8(x: f32) -> u8 {
     (x.clamp(0.0, 1.0) * 255.0) as u8
 }
 
-/// The accumulate pixel of one (ON, OFF) count pair.
+/// The accumulate pixel of normalised ON and OFF values: the dominant polarity wins, ties go to
+/// ON (red). The I2E fused frames paint with the same rule.
 #[inline]
-fn accumulate_pixel(on: &PlaneNorm, off: &PlaneNorm, c_on: u32, c_off: u32) -> [u8; 3] {
-    let (v_on, v_off) = (on.value(c_on), off.value(c_off));
+pub(crate) fn accumulate_rgb(v_on: f32, v_off: f32) -> [u8; 3] {
     if v_on >= v_off {
         let gb = to_u8(1.0 - v_on);
         [255, gb, gb]
@@ -246,7 +246,7 @@ pub(crate) fn accumulate_frame(counts: &Counts, percentile: f64, out: &mut [u8],
     let (mut on, mut off) = counts.hists(parallel);
     let on = PlaneNorm::new(plane_threshold(&mut on, percentile));
     let off = PlaneNorm::new(plane_threshold(&mut off, percentile));
-    paint(counts, out, parallel, |c_on, c_off| accumulate_pixel(&on, &off, c_on, c_off));
+    paint(counts, out, parallel, |c_on, c_off| accumulate_rgb(on.value(c_on), off.value(c_off)));
 }
 
 fn countmask_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: bool) {

@@ -10,7 +10,7 @@ use super::{events_ws, published, EventList, Variant, Workspace};
 use crate::column::{Column, Dtype, Events, Sensor};
 use crate::error::{Error, Result};
 use crate::percentile::{plane_threshold, CountHist};
-use crate::render::{render_into, FrameMut, Representation, Scratch};
+use crate::render::{accumulate_rgb, render_into, to_u8, FrameMut, Representation, Scratch};
 
 /// ON and OFF counts per pixel (`H * W` each), or the published variant's codes `9 ON + OFF`.
 #[derive(Default)]
@@ -125,7 +125,7 @@ fn frame_from_codes(rep: Representation, code: &[u8], on: &[u64; 9], off: &[u64;
     Ok(())
 }
 
-/// [`accumulate_pixel`] as paint tables: ON wins where `v_on >= v_off`, compared through joint
+/// [`accumulate_rgb`] as paint tables: ON wins where `v_on >= v_off`, compared through joint
 /// ranks of the 18 values.
 fn accumulate_tables(f_on: &impl Fn(u32) -> f32, f_off: &impl Fn(u32) -> f32) -> Paint {
     let (v_on, v_off): (Vec<f32>, Vec<f32>) = ((0..9).map(f_on).collect(), (0..9).map(f_off).collect());
@@ -235,12 +235,6 @@ fn hist(plane: &[u32]) -> CountHist {
     h
 }
 
-/// `(np.clip(x, 0, 1) * 255).astype(uint8)`.
-#[inline]
-fn to_u8(x: f32) -> u8 {
-    (x.clamp(0.0, 1.0) * 255.0) as u8
-}
-
 /// Values of `f(c)` for `c < LUT`, so the paint loop needs no division.
 const LUT: usize = 256;
 
@@ -259,7 +253,7 @@ fn accumulate(on: &[u32], off: &[u32], percentile: f64, out: &mut [u8]) {
     let (t_on, t_off) = (lut(&f_on), lut(&f_off));
     out.fill(255);
     for_each_event_pixel(on, off, |i, a, b| {
-        out[3 * i..3 * i + 3].copy_from_slice(&accumulate_pixel(lookup(&t_on, &f_on, a), lookup(&t_off, &f_off, b)));
+        out[3 * i..3 * i + 3].copy_from_slice(&accumulate_rgb(lookup(&t_on, &f_on, a), lookup(&t_off, &f_off, b)));
     });
 }
 
@@ -275,18 +269,6 @@ fn for_each_event_pixel(on: &[u32], off: &[u32], mut f: impl FnMut(usize, u32, u
                 f(8 * k + j, a, b);
             }
         }
-    }
-}
-
-/// `render`'s accumulate pixel: the dominant polarity wins, ties go to ON (red).
-#[inline]
-fn accumulate_pixel(v_on: f32, v_off: f32) -> [u8; 3] {
-    if v_on >= v_off {
-        let gb = to_u8(1.0 - v_on);
-        [255, gb, gb]
-    } else {
-        let rg = to_u8(1.0 - v_off);
-        [rg, rg, 255]
     }
 }
 
@@ -350,7 +332,7 @@ mod tests {
             for on in 0..9u32 {
                 for off in 0..9u32 {
                     let code = (16 * on + off) as u8;
-                    assert_eq!(acc.pixel(code), accumulate_pixel(f_on(on), f_off(off)), "{t_on:?} {t_off:?} {on} {off}");
+                    assert_eq!(acc.pixel(code), accumulate_rgb(f_on(on), f_off(off)), "{t_on:?} {t_off:?} {on} {off}");
                     assert_eq!(mask.pixel(code), countmask_pixel(&f_on, on, off));
                 }
             }
