@@ -9,6 +9,10 @@ __version__: str
 
 ColumnSpec = Tuple[npt.NDArray[np.uint8], int, int, int, str]
 EventSpec = Tuple[ColumnSpec, ColumnSpec, Optional[ColumnSpec], ColumnSpec]
+# (name, percentile, max_window_ms, bins, tau_us), as megaevent.frames._representation packs it.
+RepresentationArgs = Tuple[str, float, float, int, float]
+# (name, ratio, training, saccade_ms, steps, radius, c), as megaevent.i2e._variant_args packs it.
+VariantArgs = Tuple[str, float, bool, float, int, float, float]
 
 def window_table(
     t: ColumnSpec,
@@ -22,11 +26,7 @@ def render_frame(
     events: EventSpec,
     width: int,
     height: int,
-    representation_name: str,
-    percentile: float,
-    max_window_ms: float,
-    bins: int,
-    tau_us: float,
+    representation: RepresentationArgs,
     t_end: int,
 ) -> np.ndarray: ...
 def render_table(
@@ -34,11 +34,7 @@ def render_table(
     width: int,
     height: int,
     table: npt.NDArray[np.int64],
-    representation_name: str,
-    percentile: float,
-    max_window_ms: float,
-    bins: int,
-    tau_us: float,
+    representation: RepresentationArgs,
 ) -> np.ndarray: ...
 def noise(
     frames: npt.NDArray[np.uint8],
@@ -65,13 +61,7 @@ def i2e_events(
     n: int,
     height: int,
     width: int,
-    variant_name: str,
-    ratio: float,
-    training: bool,
-    saccade_ms: float,
-    steps: int,
-    radius: float,
-    c: float,
+    variant: VariantArgs,
     seed: int,
     first_index: int,
 ) -> Tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]: ...
@@ -80,18 +70,8 @@ def i2e_frames(
     n: int,
     height: int,
     width: int,
-    variant_name: str,
-    ratio: float,
-    training: bool,
-    saccade_ms: float,
-    steps: int,
-    radius: float,
-    c: float,
-    representation_name: str,
-    percentile: float,
-    max_window_ms: float,
-    bins: int,
-    tau_us: float,
+    variant: VariantArgs,
+    representation: RepresentationArgs,
     seed: int,
     first_index: int,
 ) -> np.ndarray: ...

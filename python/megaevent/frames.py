@@ -41,10 +41,12 @@ def _check_rep(representation: str) -> None:
         raise ValueError(f"unknown representation {representation!r}; choose one of {REPRESENTATIONS}")
 
 
-def _params(percentile: float, max_window_ms: float, bins: int, tau_us: float) -> Tuple[float, float, int, float]:
-    if int(bins) < 1:
-        raise ValueError(f"bins must be at least 1, got {bins}")
-    return float(percentile), float(max_window_ms), int(bins), float(tau_us)
+def _representation(representation: str, percentile: float, max_window_ms: float, bins: int, tau_us: float) -> Tuple[str, float, float, int, float]:
+    """The ``(name, percentile, max_window_ms, bins, tau_us)`` tuple every binding takes."""
+    _check_rep(representation)
+    if isinstance(bins, bool) or int(bins) != bins or bins < 1:
+        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    return representation, float(percentile), float(max_window_ms), int(bins), float(tau_us)
 
 
 def windows(
@@ -84,12 +86,12 @@ def render(
     ``[ON, OFF]``; timesurface ``(10, H, W)`` float32 (OFF channels first); voxel
     ``(bins, H, W)`` float32; exp_timesurface ``(2, H, W)`` float32 ``[ON, OFF]``.
     """
-    _check_rep(representation)
+    rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     width, height = _sensor(sensor_size)
     spec = event_spec(events, need_time=representation in _NEEDS_TIME)
     if t_end is None:
         t_end = _last_time(events) + 1 if representation in _NEEDS_TIME and len(events["x"]) else 0
-    return _core.render_frame(spec, width, height, representation, *_params(percentile, max_window_ms, bins, tau_us), int(t_end))
+    return _core.render_frame(spec, width, height, rep, int(t_end))
 
 
 def _last_time(events: EventsLike) -> int:
@@ -141,13 +143,13 @@ def render_table(
 ) -> np.ndarray:
     """Renders the windows of a ``(K, 4)`` table from :func:`windows` (or any table of
     ``(begin, end, t_start, t_end)`` rows), parallel over windows, stacked as ``(K, *frame)``."""
-    _check_rep(representation)
+    rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     width, height = _sensor(sensor_size)
     spec = event_spec(events, need_time=representation in _NEEDS_TIME)
     table = np.ascontiguousarray(table, dtype=np.int64)
     if table.ndim != 2 or table.shape[1] != 4:
         raise ValueError(f"window table must have shape (K, 4), got {table.shape}")
-    return _core.render_table(spec, width, height, table.reshape(-1), representation, *_params(percentile, max_window_ms, bins, tau_us))
+    return _core.render_table(spec, width, height, table.reshape(-1), rep)
 
 
 def render_windows(

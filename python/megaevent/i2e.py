@@ -36,7 +36,7 @@ import numpy as np
 
 from . import _core
 from .events import EVENT_DTYPE
-from .frames import REPRESENTATIONS, Representation
+from .frames import Representation, _representation
 
 #: Time steps of the published I2E.
 PUBLISHED_STEPS = 8
@@ -161,7 +161,7 @@ def to_events(
     arr, single = _images(images)
     seed, first_index = _seed(seed, first_index)
     n, h, w, _ = arr.shape
-    records, offsets = _core.i2e_events(arr.reshape(-1), n, h, w, *_variant_args(_variant(variant)), seed, first_index)
+    records, offsets = _core.i2e_events(arr.reshape(-1), n, h, w, _variant_args(_variant(variant)), seed, first_index)
     events = records.view(EVENT_DTYPE)
     if not signed:
         events["p"] = events["p"] > 0
@@ -185,17 +185,11 @@ def to_frames(
     equal to ``megaevent.frames.render(to_events(image), (W, H), representation,
     t_end=span_us(variant))``. Accumulate, countmask and histogram are built from per-pixel
     counts without any event list; the time-based representations render the list internally."""
-    if representation not in REPRESENTATIONS:
-        raise ValueError(f"unknown representation {representation!r}; choose one of {REPRESENTATIONS}")
-    if isinstance(bins, bool) or int(bins) != bins or bins < 1:
-        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     arr, single = _images(images)
     seed, first_index = _seed(seed, first_index)
     n, h, w, _ = arr.shape
-    frames = _core.i2e_frames(
-        arr.reshape(-1), n, h, w, *_variant_args(_variant(variant)),
-        representation, float(percentile), float(max_window_ms), int(bins), float(tau_us), seed, first_index,
-    )
+    frames = _core.i2e_frames(arr.reshape(-1), n, h, w, _variant_args(_variant(variant)), rep, seed, first_index)
     return frames[0] if single else frames
 
 

@@ -2,19 +2,12 @@
 
 use crate::columns::{ColumnSpec, EventSpec};
 use crate::error::PyCoreResult;
+use crate::params::{to_numpy, RepresentationArgs};
 use megaevent_core::noise::{noise_batch, NoiseParams};
 use megaevent_core::window::{windows, WindowSpec};
-use megaevent_core::{batch, render, Error, FrameBuf, Representation, Sensor, Window};
+use megaevent_core::{batch, render, Error, FrameBuf, Sensor, Window};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
-
-fn to_numpy<'py>(py: Python<'py>, buf: FrameBuf, shape: Vec<usize>) -> PyResult<Bound<'py, PyUntypedArray>> {
-    Ok(match buf {
-        FrameBuf::U8(v) => PyArray1::from_vec(py, v).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,
-        FrameBuf::U32(v) => PyArray1::from_vec(py, v).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,
-        FrameBuf::F32(v) => PyArray1::from_vec(py, v).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,
-    })
-}
 
 /// `(K, 4)` int64 rows of (begin, end, t_start, t_end).
 #[pyfunction]
@@ -38,21 +31,16 @@ pub fn window_table<'py>(
 
 /// Renders one frame (parallel inside the frame).
 #[pyfunction]
-#[pyo3(signature = (events, width, height, representation_name, percentile, max_window_ms, bins, tau_us, t_end))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (events, width, height, representation, t_end))]
 pub fn render_frame<'py>(
     py: Python<'py>,
     events: EventSpec<'py>,
     width: usize,
     height: usize,
-    representation_name: &str,
-    percentile: f64,
-    max_window_ms: f64,
-    bins: usize,
-    tau_us: f64,
+    representation: RepresentationArgs,
     t_end: i64,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
-    let rep = Representation::from_name(representation_name, percentile, max_window_ms, bins, tau_us).map_err(crate::error::CoreError)?;
+    let rep = representation.build()?;
     let result: PyCoreResult<(FrameBuf, Vec<usize>)> = (|| {
         let ev = events.events()?;
         let sensor = Sensor::new(width, height)?;
@@ -65,21 +53,16 @@ pub fn render_frame<'py>(
 
 /// Renders every window given as `(K, 4)` rows of `window_table`, stacked on a new first axis.
 #[pyfunction]
-#[pyo3(signature = (events, width, height, table, representation_name, percentile, max_window_ms, bins, tau_us))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (events, width, height, table, representation))]
 pub fn render_table<'py>(
     py: Python<'py>,
     events: EventSpec<'py>,
     width: usize,
     height: usize,
     table: PyReadonlyArray1<'py, i64>,
-    representation_name: &str,
-    percentile: f64,
-    max_window_ms: f64,
-    bins: usize,
-    tau_us: f64,
+    representation: RepresentationArgs,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
-    let rep = Representation::from_name(representation_name, percentile, max_window_ms, bins, tau_us).map_err(crate::error::CoreError)?;
+    let rep = representation.build()?;
     let result: PyCoreResult<(FrameBuf, Vec<usize>)> = (|| {
         let ev = events.events()?;
         let sensor = Sensor::new(width, height)?;

@@ -1,9 +1,10 @@
 //! I2E: argument conversion only; the kernels run in the core without the GIL.
 
 use crate::error::CoreError;
-use megaevent_core::i2e::{self, EventList, Published, Variant};
-use megaevent_core::{Error, FrameBuf, Representation, Sensor};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadwriteArray1, PyUntypedArray};
+use crate::params::{to_numpy, RepresentationArgs, VariantArgs};
+use megaevent_core::i2e::{self, EventList, Published};
+use megaevent_core::{Error, FrameBuf, Sensor};
+use numpy::{PyArray1, PyReadonlyArray1, PyReadwriteArray1, PyUntypedArray};
 use pyo3::prelude::*;
 use rayon::prelude::*;
 
@@ -43,7 +44,7 @@ pub fn i2e_kernel<'py>(
 /// Events of `n` images: one buffer of packed `EVENT_DTYPE` records and `n + 1` offsets (in
 /// events) where each image's events begin.
 #[pyfunction]
-#[pyo3(signature = (images, n, height, width, variant_name, ratio, training, saccade_ms, steps, radius, c, seed, first_index))]
+#[pyo3(signature = (images, n, height, width, variant, seed, first_index))]
 #[allow(clippy::too_many_arguments)]
 pub fn i2e_events<'py>(
     py: Python<'py>,
@@ -51,17 +52,11 @@ pub fn i2e_events<'py>(
     n: usize,
     height: usize,
     width: usize,
-    variant_name: &str,
-    ratio: f32,
-    training: bool,
-    saccade_ms: f64,
-    steps: usize,
-    radius: f64,
-    c: f64,
+    variant: VariantArgs,
     seed: u64,
     first_index: u64,
 ) -> PyResult<PackedEvents<'py>> {
-    let v = Variant::from_name(variant_name, ratio, training, saccade_ms, steps, radius, c).map_err(CoreError)?;
+    let v = variant.build()?;
     let src = image_bytes(&images)?;
     let (records, offsets) = py
         .detach(|| -> Result<_, Error> {
@@ -100,7 +95,7 @@ fn pack(lists: &[EventList]) -> (Vec<u8>, Vec<i64>) {
 
 /// Fused image-to-frame of `n` images, stacked `(N, *frame_shape)`.
 #[pyfunction]
-#[pyo3(signature = (images, n, height, width, variant_name, ratio, training, saccade_ms, steps, radius, c, representation_name, percentile, max_window_ms, bins, tau_us, seed, first_index))]
+#[pyo3(signature = (images, n, height, width, variant, representation, seed, first_index))]
 #[allow(clippy::too_many_arguments)]
 pub fn i2e_frames<'py>(
     py: Python<'py>,
@@ -108,23 +103,12 @@ pub fn i2e_frames<'py>(
     n: usize,
     height: usize,
     width: usize,
-    variant_name: &str,
-    ratio: f32,
-    training: bool,
-    saccade_ms: f64,
-    steps: usize,
-    radius: f64,
-    c: f64,
-    representation_name: &str,
-    percentile: f64,
-    max_window_ms: f64,
-    bins: usize,
-    tau_us: f64,
+    variant: VariantArgs,
+    representation: RepresentationArgs,
     seed: u64,
     first_index: u64,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
-    let v = Variant::from_name(variant_name, ratio, training, saccade_ms, steps, radius, c).map_err(CoreError)?;
-    let rep = Representation::from_name(representation_name, percentile, max_window_ms, bins, tau_us).map_err(CoreError)?;
+    let (v, rep) = (variant.build()?, representation.build()?);
     let sensor = Sensor::new(width, height).map_err(CoreError)?;
     let src = image_bytes(&images)?;
     let len = n
@@ -134,9 +118,5 @@ pub fn i2e_frames<'py>(
     py.detach(|| i2e::frames_batch(src, n, height, width, &v, seed, first_index, rep, buf.as_mut())).map_err(CoreError)?;
     let mut shape = vec![n];
     shape.extend(rep.shape(sensor));
-    Ok(match buf {
-        FrameBuf::U8(b) => PyArray1::from_vec(py, b).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,
-        FrameBuf::U32(b) => PyArray1::from_vec(py, b).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,
-        FrameBuf::F32(b) => PyArray1::from_vec(py, b).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?,
-    })
+    to_numpy(py, buf, shape)
 }

@@ -6,6 +6,7 @@ mod convert;
 mod error;
 mod frames;
 mod i2e;
+mod params;
 
 use pyo3::prelude::*;
 
