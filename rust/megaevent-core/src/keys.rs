@@ -221,14 +221,14 @@ mod gather {
                 _mm256_storeu_si256(keys.as_mut_ptr().add(k) as *mut __m256i, key);
             }
             let mut inside = _mm256_testz_si256(outside, outside) == 1;
-            for k in n8..keys.len() {
+            for (k, key) in keys.iter_mut().enumerate().skip(n8) {
                 let i = start + k;
                 let x = scalar(&self.x, i);
                 let y = scalar(&self.y, i);
                 let p = scalar(&self.p, i) as i32;
                 inside &= x < self.w && y < self.h;
                 let off = if self.p.signed { p <= 0 } else { p == 0 };
-                keys[k] = super::key_of(x as u64, y as u64, self.w as u64, off);
+                *key = super::key_of(x as u64, y as u64, self.w as u64, off);
             }
             inside
         }

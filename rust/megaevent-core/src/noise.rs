@@ -7,6 +7,7 @@
 //!    random polarity whose intensity is the smallest non-zero event intensity of the input
 //!    frame times `g` (`1/255` times `g` when the frame has no event);
 //! 4. clamp to `[0, 1]`.
+//!
 //! The event intensity of a pixel is `1 - G`: both ON (red) and OFF (blue) pixels lose it from G.
 
 use crate::error::{Error, Result};

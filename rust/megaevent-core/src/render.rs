@@ -70,7 +70,7 @@ impl Representation {
             Representation::TimeSurface { max_window_ms } if !(max_window_ms > 0.0 && max_window_ms.is_finite()) => {
                 Err(Error::invalid(format!("max_window_ms must be positive, got {max_window_ms}")))
             }
-            Representation::Voxel { bins } if bins == 0 => Err(Error::invalid("a voxel grid needs at least one bin")),
+            Representation::Voxel { bins: 0 } => Err(Error::invalid("a voxel grid needs at least one bin")),
             Representation::ExpTimeSurface { tau_us } if !(tau_us > 0.0 && tau_us.is_finite()) => {
                 Err(Error::invalid(format!("tau_us must be positive, got {tau_us}")))
             }

@@ -92,6 +92,7 @@ pub fn render_table<'py>(
 /// Noise over `(N, H, W, 3)` uint8 frames passed flat with the size of one frame.
 #[pyfunction]
 #[pyo3(signature = (frames, frame_len, gain, dropout, spurious, seed, first_index))]
+#[allow(clippy::too_many_arguments)]
 pub fn noise<'py>(
     py: Python<'py>,
     frames: PyReadonlyArray1<'py, u8>,

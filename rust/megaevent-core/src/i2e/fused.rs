@@ -77,7 +77,7 @@ pub(crate) fn frame_ws(
         let [on, off] = super::simd::code_hist(super::simd::level(), &c.code);
         frame_from_codes(rep, &c.code, &on, &off, out)?;
         // Index k of a histogram counts the pixels with k events of that polarity.
-        return Ok((1..on.len()).map(|k| k as u64 * (on[k] + off[k]) as u64).sum());
+        return Ok((1..on.len()).map(|k| k as u64 * (on[k] + off[k])).sum());
     }
     for plane in [&mut c.on, &mut c.off] {
         plane.clear();
