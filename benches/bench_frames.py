@@ -56,28 +56,40 @@ def clustered(n, w, h, span_us, seed=0):
     return make_events(x.astype(np.int64), y, t, rng.random(n) < 0.5)
 
 
+def interleaved(fns, repeat):
+    """Best time of each function, timed in turn within each repeat after one warm-up call, so
+    that every candidate sees the same machine state (a quiet or a busy moment of a shared VM)."""
+    for fn in fns.values():
+        fn()
+    times = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: min(v) for name, v in times.items()}
+
+
 def single_frame(repeat):
     w, h, n = 1280, 720, 2_000_000
     ev = clustered(n, w, h, 50_000)
     print(f"(a) one frame, {n:,} events, {w} x {h}")
-    t_me = best(lambda: frames.accumulate(ev, (w, h)), repeat)
-    t_np = best(lambda: ref.accumulate(ev, w, h), max(1, repeat // 5))
-    results = {"megaevent accumulate": t_me, "numpy accumulate": t_np}
+    fns = {"me": lambda: frames.accumulate(ev, (w, h)), "me_cm": lambda: frames.countmask(ev, (w, h))}
     if eventcv is not None:
         s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
-        t_ecv = best(lambda: s.redblue(), repeat)
-        t_ecv_cm = best(lambda: s.countmask(), repeat)
-        t_me_cm = best(lambda: frames.countmask(ev, (w, h)), repeat)
-        row("eventcv redblue", t_ecv, n)
-        row("megaevent accumulate (vs redblue)", t_me, n, t_ecv)
-        row("eventcv countmask", t_ecv_cm, n)
-        row("megaevent countmask (vs countmask)", t_me_cm, n, t_ecv_cm)
+        fns.update(ecv=s.redblue, ecv_cm=s.countmask)
+    t = interleaved(fns, repeat)
+    t_np = best(lambda: ref.accumulate(ev, w, h), max(1, repeat // 5))
+    if eventcv is not None:
+        row("eventcv redblue", t["ecv"], n)
+        row("megaevent accumulate (vs redblue)", t["me"], n, t["ecv"])
+        row("eventcv countmask", t["ecv_cm"], n)
+        row("megaevent countmask (vs countmask)", t["me_cm"], n, t["ecv_cm"])
     row("numpy accumulate", t_np, n)
-    row("megaevent accumulate (vs numpy)", t_me, n, t_np)
+    row("megaevent accumulate (vs numpy)", t["me"], n, t_np)
     raw = ev.view(np.uint8)[: ev.nbytes // 8 * 8].view(np.uint64)
     t_read = best(lambda: raw.max(), repeat)
     print(f"  {'reading the records once (NumPy max)':<34} {t_read * 1e3:9.2f} ms   {ev.nbytes / t_read / 1e9:.1f} GB/s: the floor of any pass")
-    return results
 
 
 def windowed(repeat, seconds):
@@ -87,15 +99,14 @@ def windowed(repeat, seconds):
     table = frames.windows(ev, 50_000)
     k = len(table)
     print(f"(b) every 50 ms window of a {seconds:.0f} s {w} x {h} stream at 1 M ev/s: {k} frames, {n:,} events")
-    t_me = best(lambda: frames.render_table(ev, (w, h), table), repeat)
     out_bytes = k * h * w * 3
+    # The memory floor: stream the event records in once and write the frame bytes once into
+    # fresh memory (NumPy's own vectorised passes), timed in turn with megaevent.
+    raw = ev.view(np.uint8)[: ev.nbytes // 8 * 8].view(np.uint64)
+    t = interleaved({"me": lambda: frames.render_table(ev, (w, h), table), "read": raw.max, "write": lambda: np.ones(out_bytes, np.uint8)}, repeat)
+    t_me, t_read, t_write = t["me"], t["read"], t["write"]
     row("megaevent render_windows", t_me, n)
     print(f"  {'':<34} {k / t_me:9.0f} frames/s, output {out_bytes / t_me / 1e9:.2f} GB/s written")
-    # The memory floor: stream the event records in once and write the frame bytes once into
-    # fresh memory (NumPy's own vectorised passes), measured now on this machine.
-    raw = ev.view(np.uint8)[: ev.nbytes // 8 * 8].view(np.uint64)
-    t_read = best(lambda: raw.max(), repeat)
-    t_write = best(lambda: np.ones(out_bytes, np.uint8), repeat)
     floor = t_read + t_write
     print(f"  {'memory floor (read events + write frames)':<34} {floor * 1e3:9.2f} ms   read {ev.nbytes / t_read / 1e9:.1f} GB/s, write {out_bytes / t_write / 1e9:.1f} GB/s")
     print(f"  {'megaevent / memory floor':<34} {t_me / floor:9.2f}x")
