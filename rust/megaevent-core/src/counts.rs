@@ -3,7 +3,7 @@
 use crate::column::{Events, Sensor};
 use crate::error::Result;
 use crate::keys::for_each_keys;
-use crate::percentile::{CountHist, PairHist};
+use crate::percentile::{pair_marginals, CountHist};
 use rayon::prelude::*;
 
 /// Streams at least this long on sensors larger than a band are counted band by band.
@@ -143,15 +143,16 @@ impl Counts {
 
     /// Histograms of the non-zero ON and OFF counts.
     pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
-        let pairs = if parallel {
-            self.data.par_chunks(2 * 65536).map(PairHist::of).reduce_with(|mut a, b| {
-                a.merge(&b);
-                a
+        let (mut on, mut off) = if parallel {
+            self.data.par_chunks(2 * 65536).map(pair_marginals).reduce_with(|(mut on, mut off), (b_on, b_off)| {
+                on.merge(&b_on);
+                off.merge(&b_off);
+                (on, off)
             })
         } else {
-            Some(PairHist::of(&self.data))
-        };
-        let (mut on, mut off) = pairs.expect("a sensor has at least one pixel").planes();
+            Some(pair_marginals(&self.data))
+        }
+        .expect("a sensor has at least one pixel");
         for &(key, count) in &self.wrapped {
             let hist = if key % 2 == 0 { &mut on } else { &mut off };
             hist.remove(self.data[key] as u32);

@@ -164,11 +164,18 @@ mod tests {
     }
 
     #[test]
-    fn pair_hist_planes_equal_one_by_one_adds() {
+    fn pair_marginals_equal_one_by_one_adds() {
         let mut data: Vec<u16> = (0..5002u16).map(|i| (i % 13) * (1 + (i % 97 == 0) as u16 * 400)).collect();
-        data[1000..1400].fill(0); // empty runs are skipped, not lost
-        (data[2000], data[2001], data[2002]) = (31, 31, 32); // both sides of the table's edge
-        let (mut on, mut off) = PairHist::of(&data).planes();
+        data[1000..1400].fill(0); // empty runs
+        (data[2000], data[2001], data[2002]) = (7, 8, 7); // both sides of the vector path's edge
+        check_marginals(&data);
+        // More steps of all-small counts than a u16 lane can hold before a flush.
+        let long: Vec<u16> = (0..2 * 600_000u32).map(|i| [1u16, 7, 3, 0][i as usize % 4]).collect();
+        check_marginals(&long);
+    }
+
+    fn check_marginals(data: &[u16]) {
+        let (mut on, mut off) = pair_marginals(data);
         let mut want_on = hist(&data.iter().step_by(2).map(|&c| c as u32).collect::<Vec<_>>());
         let mut want_off = hist(&data.iter().skip(1).step_by(2).map(|&c| c as u32).collect::<Vec<_>>());
         for q in [0.0, 37.5, 90.0, 99.0, 100.0] {
@@ -176,10 +183,12 @@ mod tests {
             assert_eq!(off.percentile(q), want_off.percentile(q));
         }
         assert_eq!((on.len(), off.len(), on.max(), off.max()), (want_on.len(), want_off.len(), want_on.max(), want_off.max()));
-        let mut halves = PairHist::of(&data[..2000]);
-        halves.merge(&PairHist::of(&data[2000..]));
-        let (mut on2, _) = halves.planes();
-        assert_eq!(on2.percentile(99.0), want_on.percentile(99.0));
+        let (small_on, small_off) = (on.small.iter().sum::<u64>(), off.small.iter().sum::<u64>());
+        assert_eq!((small_on + on.big.len() as u64, small_off + off.big.len() as u64), (want_on.len(), want_off.len()));
+        let half = (data.len() / 2) & !1;
+        let (mut a, _) = pair_marginals(&data[..half]);
+        a.merge(&pair_marginals(&data[half..]).0);
+        assert_eq!(a.percentile(99.0), want_on.percentile(99.0));
     }
 
     #[test]
@@ -191,75 +200,23 @@ mod tests {
     }
 }
 
-/// Pairs with both counts below this are tallied in [`PairHist`]'s table (and painted from a
-/// table of ready-made pixels); the rest are kept aside.
+/// Pixels whose ON and OFF counts are both below this are painted from a table of ready-made
+/// pixels (`paint.rs`).
 pub const PAIR: usize = 32;
 
-/// Tally lanes of [`PairHist::of`]: as many as pixels in one vector step, so a run of equal
-/// pairs (the empty background) increments each lane's bin once a step. 32 KiB, inside L1d.
-const LANES: usize = 8;
-type Lanes = [[u32; PAIR * PAIR]; LANES];
-
-/// Joint histogram of the (ON, OFF) count pairs of interleaved planes: one tally per pixel
-/// instead of one per polarity, and the table index is the one painting looks up.
-#[derive(Clone, Debug)]
-pub struct PairHist {
-    bins: Vec<u64>,
-    /// Pairs with a count of `PAIR` or more.
-    big: Vec<(u32, u32)>,
+/// The histograms of the non-zero ON and of the non-zero OFF counts of interleaved
+/// `[on, off]` planes.
+pub fn pair_marginals(data: &[u16]) -> (CountHist, CountHist) {
+    let (mut on, mut off) = (CountHist::new(), CountHist::new());
+    let done = simd::tally(data, &mut on, &mut off);
+    tally_scalar(&data[done..], &mut on, &mut off);
+    (on, off)
 }
 
-impl PairHist {
-    /// Tallies every pixel of `data` (`[on, off]` pairs); bin 0 (empty pixels) is left out of the
-    /// planes. Alternating lanes keep runs of equal pairs from waiting on each other's increments.
-    pub fn of(data: &[u16]) -> Self {
-        let mut lanes = [[0u32; PAIR * PAIR]; LANES];
-        let mut big = Vec::new();
-        let done = simd::tally(data, &mut lanes, &mut big);
-        let mut groups = data[2 * done..].chunks_exact(2 * LANES);
-        let mut tally = |lane: &mut [u32; PAIR * PAIR], on: u16, off: u16| {
-            if ((on | off) as usize) < PAIR {
-                lane[on as usize * PAIR + off as usize] += 1;
-            } else {
-                big.push((on as u32, off as u32));
-            }
-        };
-        for g in &mut groups {
-            for (k, lane) in lanes.iter_mut().enumerate() {
-                tally(lane, g[2 * k], g[2 * k + 1]);
-            }
-        }
-        for pair in groups.remainder().chunks_exact(2) {
-            tally(&mut lanes[0], pair[0], pair[1]);
-        }
-        let bins = (0..PAIR * PAIR).map(|i| lanes.iter().map(|l| l[i] as u64).sum()).collect();
-        PairHist { bins, big }
-    }
-
-    pub fn merge(&mut self, other: &PairHist) {
-        for (a, b) in self.bins.iter_mut().zip(&other.bins) {
-            *a += b;
-        }
-        self.big.extend_from_slice(&other.big);
-    }
-
-    /// The histograms of the non-zero ON and of the non-zero OFF counts.
-    pub fn planes(&self) -> (CountHist, CountHist) {
-        let (mut on, mut off) = (CountHist::new(), CountHist::new());
-        on.small.resize(PAIR, 0);
-        off.small.resize(PAIR, 0);
-        for (i, &k) in self.bins.iter().enumerate() {
-            on.small[i / PAIR] += k;
-            off.small[i % PAIR] += k;
-        }
-        (on.small[0], off.small[0]) = (0, 0);
-        on.n = on.small.iter().sum();
-        off.n = off.small.iter().sum();
-        for &(a, b) in &self.big {
-            on.add(a);
-            off.add(b);
-        }
-        (on, off)
+fn tally_scalar(pairs: &[u16], on: &mut CountHist, off: &mut CountHist) {
+    for pair in pairs.chunks_exact(2) {
+        on.add(pair[0] as u32);
+        off.add(pair[1] as u32);
     }
 }
 
@@ -275,64 +232,90 @@ impl CountHist {
         self.big.extend_from_slice(&other.big);
         self.n += other.n;
     }
+
+    /// Adds `times` occurrences of the small non-zero count `c`.
+    fn add_times(&mut self, c: usize, times: u64) {
+        debug_assert!((1..SMALL).contains(&c));
+        if c >= self.small.len() {
+            self.small.resize(c + 1, 0);
+        }
+        self.small[c] += times;
+        self.n += times;
+    }
 }
 
-/// Table indices of eight pixels at a time (AVX2). Eight empty pixels are one test and one
-/// tally: empty runs are long in real windows (a quarter of a DAVIS window's pixels have events),
-/// so the branch predicts well, where per-pixel skipping in scalar code did not.
+/// Counts 1 to [`simd::VECTOR_MAX`] tallied sixteen at a time (AVX2): one counter vector per
+/// count value, bumped by a compare, with no branch per pixel. Real windows mix empty and busy
+/// pixels at random, so a per-group "all empty" test mispredicts more than it saves (measured:
+/// 2.5 times as long on a DAVIS window, 3.3 times on a 1280 x 720 EVT3 recording).
 #[cfg(target_arch = "x86_64")]
 mod simd {
-    use super::{Lanes, LANES, PAIR};
+    use super::CountHist;
     use std::arch::x86_64::*;
 
-    /// Tallies a leading run of the pixels of `data` and returns how many; pairs off the table
-    /// go to `big`.
-    pub(super) fn tally(data: &[u16], lanes: &mut Lanes, big: &mut Vec<(u32, u32)>) -> usize {
+    /// Groups whose counts are all at most this take the vector path, others the scalar one.
+    pub(super) const VECTOR_MAX: usize = 7;
+
+    /// Tallies a leading run of `data` (a multiple of 16 values) and returns its length.
+    pub(super) fn tally(data: &[u16], on: &mut CountHist, off: &mut CountHist) -> usize {
         if !std::arch::is_x86_feature_detected!("avx2") {
             return 0;
         }
-        // SAFETY: AVX2 is present; loads stay inside `data` by the loop bound.
-        unsafe { tally_avx2(data, lanes, big) }
+        // SAFETY: AVX2 is present.
+        unsafe { tally_avx2(data, on, off) }
     }
 
     #[target_feature(enable = "avx2")]
-    unsafe fn tally_avx2(data: &[u16], lanes: &mut Lanes, big: &mut Vec<(u32, u32)>) -> usize {
-        let low = _mm256_set1_epi32(0xFFFF);
-        let off_table = _mm256_set1_epi32(!((PAIR as u32 - 1) | ((PAIR as u32 - 1) << 16)) as i32);
-        let mut idx = [0u32; 8];
-        let mut px = 0;
-        while px + 8 <= data.len() / 2 {
-            let v = _mm256_loadu_si256(data.as_ptr().add(2 * px) as *const __m256i);
-            if _mm256_testz_si256(v, v) == 1 {
-                lanes[0][0] += 8;
-            } else if _mm256_testz_si256(v, off_table) == 1 {
-                let i = _mm256_add_epi32(_mm256_slli_epi32::<5>(_mm256_and_si256(v, low)), _mm256_srli_epi32::<16>(v));
-                _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, i);
-                for (k, &i) in idx.iter().enumerate() {
-                    // Every index is below PAIR * PAIR; the mask says so to the compiler.
-                    lanes[k % LANES][i as usize & (PAIR * PAIR - 1)] += 1;
+    unsafe fn tally_avx2(data: &[u16], on: &mut CountHist, off: &mut CountHist) -> usize {
+        let zero = _mm256_setzero_si256();
+        let above = _mm256_set1_epi16(!(VECTOR_MAX as i16));
+        let values: [__m256i; VECTOR_MAX] = std::array::from_fn(|v| _mm256_set1_epi16(v as i16 + 1));
+        let end = data.len() / 16 * 16;
+        // Groups holding a count above VECTOR_MAX, recorded without a branch (the loop makes no
+        // call, so the counters stay in registers) and finished afterwards.
+        let mut big: Vec<u32> = Vec::with_capacity(end / 16);
+        let slots = big.as_mut_ptr();
+        let mut n_big = 0;
+        // A u16 lane gains at most one per step: flush after each block of 65,535 steps.
+        for (b, block) in data[..end].chunks(16 * u16::MAX as usize).enumerate() {
+            let mut acc = [zero; VECTOR_MAX];
+            for (g, group) in block.chunks_exact(16).enumerate() {
+                // SAFETY: `group` holds 16 u16 values.
+                let x = _mm256_loadu_si256(group.as_ptr() as *const __m256i);
+                for (a, v) in acc.iter_mut().zip(&values) {
+                    *a = _mm256_sub_epi16(*a, _mm256_cmpeq_epi16(x, *v));
                 }
-            } else {
-                for pair in data[2 * px..2 * px + 16].chunks_exact(2) {
-                    let (on, off) = (pair[0] as usize, pair[1] as usize);
-                    if (on | off) < PAIR {
-                        lanes[0][on * PAIR + off] += 1;
-                    } else {
-                        big.push((on as u32, off as u32));
-                    }
-                }
+                // SAFETY: n_big <= the group's index < end / 16, the capacity.
+                slots.add(n_big).write((b * u16::MAX as usize + g) as u32);
+                n_big += (_mm256_testz_si256(x, above) == 0) as usize;
             }
-            px += 8;
+            // Even lanes hold ON counts, odd lanes OFF counts.
+            for (v, a) in acc.iter().enumerate() {
+                let mut lanes = [0u16; 16];
+                _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, *a);
+                let (even, odd) = lanes.chunks_exact(2).fold((0u64, 0u64), |(e, o), l| (e + l[0] as u64, o + l[1] as u64));
+                on.add_times(v + 1, even);
+                off.add_times(v + 1, odd);
+            }
         }
-        px
+        // SAFETY: the first `n_big` slots were written above.
+        big.set_len(n_big);
+        for &g in &big {
+            for pair in data[16 * g as usize..16 * g as usize + 16].chunks_exact(2) {
+                let wide = |c: u16| if c as usize > VECTOR_MAX { c as u32 } else { 0 };
+                on.add(wide(pair[0]));
+                off.add(wide(pair[1]));
+            }
+        }
+        end
     }
 }
 
 #[cfg(not(target_arch = "x86_64"))]
 mod simd {
-    use super::Lanes;
+    use super::CountHist;
 
-    pub(super) fn tally(_: &[u16], _: &mut Lanes, _: &mut Vec<(u32, u32)>) -> usize {
+    pub(super) fn tally(_: &[u16], _: &mut CountHist, _: &mut CountHist) -> usize {
         0
     }
 }
