@@ -85,16 +85,15 @@ mod simd {
             0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
         );
         let join = _mm256_setr_epi32(0, 1, 2, 4, 5, 6, 3, 7);
-        // Eight empty pixels, packed: most of a window is background, and storing this skips
-        // the gather.
-        let empty = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(_mm256_set1_epi32(table.0[0] as i32), pack), join);
+        // Empty pixels take the gather too: real windows mix empty and busy groups of eight at
+        // random, and a branch to skip the empty ones mispredicted more than the gather costs
+        // (measured: windowed rendering 1.1 times as fast without it, on synthetic and on
+        // DAVIS 346 data).
         let mut px = 0;
         // A group stores 32 bytes for 24, so it needs 3 more pixels of room behind it.
         while px + 11 <= n {
             let v = _mm256_loadu_si256(pairs.as_ptr().add(2 * px) as *const __m256i);
-            if _mm256_testz_si256(v, v) == 1 {
-                _mm256_storeu_si256(rgb.as_mut_ptr().add(3 * px) as *mut __m256i, empty);
-            } else if _mm256_testz_si256(v, big) == 1 {
+            if _mm256_testz_si256(v, big) == 1 {
                 let idx = _mm256_add_epi32(_mm256_slli_epi32::<5>(_mm256_and_si256(v, low)), _mm256_srli_epi32::<16>(v));
                 let words = _mm256_i32gather_epi32::<4>(table.0.as_ptr() as *const i32, idx);
                 let packed = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(words, pack), join);
