@@ -3,7 +3,8 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use megaevent_core::{batch, render, Column, Dtype, Events, Representation, Sensor, WindowSpec};
 
-/// Deterministic pseudo-random events clustered like a real scene (a few bright edges).
+/// Deterministic pseudo-random events, uniform over the sensor: every window touches pixels
+/// all over it (the Python benchmark has a clustered stream closer to a real scene).
 fn synthetic(n: usize, w: u16, h: u16, span_us: i64) -> (Vec<u8>, Vec<u8>, Vec<u8>, Vec<u8>) {
     let mut state = 0x1234_5678u64;
     let mut next = || {
