@@ -3,7 +3,7 @@
 //! a PyTorch implementation of the published I2E.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use megaevent_core::i2e::{events_batch, frames_batch, published_batch, Published, Saccade, Variant};
+use megaevent_core::i2e::{events_batch, frames_batch, published_batch, ImageBatch, Published, Saccade, Variant};
 use megaevent_core::{FrameBuf, Representation};
 
 /// A batch of photograph-like images: gradients, blobs and fine texture (deterministic).
@@ -26,19 +26,20 @@ fn images(n: usize, side: usize) -> Vec<u8> {
 fn bench(c: &mut Criterion) {
     let n = 64;
     for side in [224usize, 322] {
-        let imgs = images(n, side);
+        let pixels = images(n, side);
+        let imgs = ImageBatch::new(&pixels, n, side, side).unwrap();
         let mut g = c.benchmark_group(format!("i2e_{side}x{side}_batch{n}"));
         g.throughput(Throughput::Elements(n as u64));
         g.sample_size(10);
         let p = Published::default();
         let mut out = vec![0u8; 8 * n * 2 * side * side];
-        g.bench_function("published_bool_array", |b| b.iter(|| published_batch(&imgs, n, side, side, &p, 0, 0, &mut out).unwrap()));
+        g.bench_function("published_bool_array", |b| b.iter(|| published_batch(imgs, &p, 0, 0, &mut out).unwrap()));
         let rep = Representation::Accumulate { percentile: 99.0 };
         let mut frames = FrameBuf::zeros(rep.dtype(), n * side * side * 3);
         for (name, v) in [("published", Variant::Published(p)), ("saccade", Variant::Saccade(Saccade::default()))] {
-            g.bench_function(format!("{name}_event_list"), |b| b.iter(|| events_batch(&imgs, n, side, side, &v, 0, 0).unwrap()));
+            g.bench_function(format!("{name}_event_list"), |b| b.iter(|| events_batch(imgs, &v, 0, 0).unwrap()));
             g.bench_function(format!("{name}_fused_accumulate"), |b| {
-                b.iter(|| frames_batch(&imgs, n, side, side, &v, 0, 0, rep, frames.as_mut()).unwrap())
+                b.iter(|| frames_batch(imgs, &v, 0, 0, rep, frames.as_mut()).unwrap())
             });
         }
         g.finish();

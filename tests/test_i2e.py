@@ -196,6 +196,20 @@ def test_bad_images_raise_clear_errors(images, error):
             call(images)
 
 
+def test_the_binding_refuses_images_it_cannot_read_in_place():
+    # The Python layer hands over C-contiguous (N, H, W, 3) arrays; the binding still checks,
+    # so a direct caller gets an error, never a read past the buffer or a wrong stride.
+    from megaevent import _core
+
+    variant = ("published", 0.12, False, 30.0, 24, 2.0, 0.15)
+    with pytest.raises(ValueError, match="3 channels|RGB"):
+        _core.i2e_events(np.zeros((1, 4, 4, 4), dtype=np.uint8), variant, 0, 0)
+    with pytest.raises(ValueError, match="contiguous"):
+        _core.i2e_events(np.zeros((1, 4, 6, 3), dtype=np.uint8)[:, :, ::2], variant, 0, 0)
+    with pytest.raises(ValueError, match="contiguous"):
+        _core.i2e_events(np.asfortranarray(np.zeros((2, 4, 4, 3), dtype=np.uint8)), variant, 0, 0)
+
+
 @pytest.mark.parametrize("ratio", [-0.1, float("nan"), float("inf")])
 def test_bad_ratio_is_rejected(ratio):
     with pytest.raises(ValueError, match="ratio"):

@@ -47,9 +47,6 @@ def noise(
 ) -> npt.NDArray[np.float32]: ...
 def i2e_kernel(
     images: npt.NDArray[np.uint8],
-    n: int,
-    height: int,
-    width: int,
     ratio: float,
     training: bool,
     seed: int,
@@ -58,18 +55,12 @@ def i2e_kernel(
 ) -> None: ...
 def i2e_events(
     images: npt.NDArray[np.uint8],
-    n: int,
-    height: int,
-    width: int,
     variant: VariantArgs,
     seed: int,
     first_index: int,
 ) -> Tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]: ...
 def i2e_frames(
     images: npt.NDArray[np.uint8],
-    n: int,
-    height: int,
-    width: int,
     variant: VariantArgs,
     representation: RepresentationArgs,
     seed: int,

@@ -143,7 +143,7 @@ def kernel(
         out = np.empty(shape, dtype=np.bool_)
     elif out.shape != shape or out.dtype not in (np.bool_, np.uint8) or not out.flags.c_contiguous or not out.flags.writeable:
         raise ValueError(f"out must be a writeable C-contiguous bool or uint8 array of shape {shape}, got {out.dtype} {out.shape}")
-    _core.i2e_kernel(arr.reshape(-1), n, h, w, float(ratio), bool(training), seed, first_index, out.view(np.uint8).reshape(-1))
+    _core.i2e_kernel(arr, float(ratio), bool(training), seed, first_index, out.view(np.uint8).reshape(-1))
     return out.view(np.bool_)
 
 
@@ -160,12 +160,11 @@ def to_events(
     the row, ``t`` µs in ``[0, span_us(variant))``, ``p`` +1 / -1 (``signed=False``: 1 / 0)."""
     arr, single = _images(images)
     seed, first_index = _seed(seed, first_index)
-    n, h, w, _ = arr.shape
-    records, offsets = _core.i2e_events(arr.reshape(-1), n, h, w, _variant_args(_variant(variant)), seed, first_index)
+    records, offsets = _core.i2e_events(arr, _variant_args(_variant(variant)), seed, first_index)
     events = records.view(EVENT_DTYPE)
     if not signed:
         events["p"] = events["p"] > 0
-    parts = [events[offsets[i] : offsets[i + 1]] for i in range(n)]
+    parts = [events[offsets[i] : offsets[i + 1]] for i in range(len(arr))]
     return parts[0] if single else parts
 
 
@@ -188,8 +187,7 @@ def to_frames(
     rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     arr, single = _images(images)
     seed, first_index = _seed(seed, first_index)
-    n, h, w, _ = arr.shape
-    frames = _core.i2e_frames(arr.reshape(-1), n, h, w, _variant_args(_variant(variant)), rep, seed, first_index)
+    frames = _core.i2e_frames(arr, _variant_args(_variant(variant)), rep, seed, first_index)
     return frames[0] if single else frames
 
 

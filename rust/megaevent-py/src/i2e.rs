@@ -2,9 +2,9 @@
 
 use crate::error::CoreError;
 use crate::params::{to_numpy, RepresentationArgs, VariantArgs};
-use megaevent_core::i2e::{self, EventList, Published};
+use megaevent_core::i2e::{self, EventList, ImageBatch, Published};
 use megaevent_core::{Error, FrameBuf, Sensor};
-use numpy::{PyArray1, PyReadonlyArray1, PyReadwriteArray1, PyUntypedArray};
+use numpy::{PyArray1, PyReadonlyArray4, PyReadwriteArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use rayon::prelude::*;
 
@@ -14,53 +14,53 @@ type PackedEvents<'py> = (Bound<'py, PyArray1<u8>>, Bound<'py, PyArray1<i64>>);
 /// Bytes of one `megaevent.EVENT_DTYPE` record: x u2, y u2, t i8, p i1, packed little-endian.
 const RECORD: usize = 13;
 
-fn image_bytes<'a>(a: &'a PyReadonlyArray1<'_, u8>) -> Result<&'a [u8], CoreError> {
-    a.as_slice().map_err(|_| CoreError(Error::invalid("images must be a contiguous uint8 array")))
+/// A C-contiguous `(N, H, W, 3)` uint8 array as a batch, without a copy.
+fn image_batch<'a>(a: &'a PyReadonlyArray4<'_, u8>) -> Result<ImageBatch<'a>, CoreError> {
+    let [n, height, width, channels] = a.shape() else { unreachable!("a 4-d array has 4 axes") };
+    if *channels != 3 {
+        return Err(Error::invalid(format!("images must be (N, H, W, 3) RGB, got {channels} channels")).into());
+    }
+    // `as_slice` also accepts Fortran order, whose bytes are not (N, H, W, 3) in sequence.
+    let pixels =
+        a.as_slice().ok().filter(|_| a.is_c_contiguous()).ok_or_else(|| Error::invalid("images must be a C-contiguous uint8 array"))?;
+    Ok(ImageBatch::new(pixels, *n, *height, *width)?)
 }
 
-/// Published I2E of `n` images `(H, W, 3)` passed flat, into `out` (flat `(8, N, 2, H, W)` bytes).
+/// Published I2E of `(N, H, W, 3)` images into `out` (flat `(8, N, 2, H, W)` bytes).
 #[pyfunction]
-#[pyo3(signature = (images, n, height, width, ratio, training, seed, first_index, out))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (images, ratio, training, seed, first_index, out))]
 pub fn i2e_kernel<'py>(
     py: Python<'py>,
-    images: PyReadonlyArray1<'py, u8>,
-    n: usize,
-    height: usize,
-    width: usize,
+    images: PyReadonlyArray4<'py, u8>,
     ratio: f32,
     training: bool,
     seed: u64,
     first_index: u64,
     mut out: PyReadwriteArray1<'py, u8>,
 ) -> PyResult<()> {
-    let src = image_bytes(&images)?;
+    let batch = image_batch(&images)?;
     let dst = out.as_slice_mut().map_err(|_| CoreError(Error::invalid("out must be a contiguous array")))?;
     let p = Published { ratio, training };
-    py.detach(|| i2e::published_batch(src, n, height, width, &p, seed, first_index, dst)).map_err(CoreError)?;
+    py.detach(|| i2e::published_batch(batch, &p, seed, first_index, dst)).map_err(CoreError)?;
     Ok(())
 }
 
 /// Events of `n` images: one buffer of packed `EVENT_DTYPE` records and `n + 1` offsets (in
 /// events) where each image's events begin.
 #[pyfunction]
-#[pyo3(signature = (images, n, height, width, variant, seed, first_index))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (images, variant, seed, first_index))]
 pub fn i2e_events<'py>(
     py: Python<'py>,
-    images: PyReadonlyArray1<'py, u8>,
-    n: usize,
-    height: usize,
-    width: usize,
+    images: PyReadonlyArray4<'py, u8>,
     variant: VariantArgs,
     seed: u64,
     first_index: u64,
 ) -> PyResult<PackedEvents<'py>> {
     let v = variant.build()?;
-    let src = image_bytes(&images)?;
+    let batch = image_batch(&images)?;
     let (records, offsets) = py
         .detach(|| -> Result<_, Error> {
-            let lists = i2e::events_batch(src, n, height, width, &v, seed, first_index)?;
+            let lists = i2e::events_batch(batch, &v, seed, first_index)?;
             Ok(pack(&lists))
         })
         .map_err(CoreError)?;
@@ -95,27 +95,24 @@ fn pack(lists: &[EventList]) -> (Vec<u8>, Vec<i64>) {
 
 /// Fused image-to-frame of `n` images, stacked `(N, *frame_shape)`.
 #[pyfunction]
-#[pyo3(signature = (images, n, height, width, variant, representation, seed, first_index))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (images, variant, representation, seed, first_index))]
 pub fn i2e_frames<'py>(
     py: Python<'py>,
-    images: PyReadonlyArray1<'py, u8>,
-    n: usize,
-    height: usize,
-    width: usize,
+    images: PyReadonlyArray4<'py, u8>,
     variant: VariantArgs,
     representation: RepresentationArgs,
     seed: u64,
     first_index: u64,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
     let (v, rep) = (variant.build()?, representation.build()?);
+    let batch = image_batch(&images)?;
+    let (n, height, width) = batch.shape();
     let sensor = Sensor::new(width, height).map_err(CoreError)?;
-    let src = image_bytes(&images)?;
     let len = n
         .checked_mul(rep.frame_len(sensor))
         .ok_or_else(|| CoreError(Error::invalid(format!("{n} frames of {height} x {width} are too large"))))?;
     let mut buf = FrameBuf::zeros(rep.dtype(), len);
-    py.detach(|| i2e::frames_batch(src, n, height, width, &v, seed, first_index, rep, buf.as_mut())).map_err(CoreError)?;
+    py.detach(|| i2e::frames_batch(batch, &v, seed, first_index, rep, buf.as_mut())).map_err(CoreError)?;
     let mut shape = vec![n];
     shape.extend(rep.shape(sensor));
     to_numpy(py, buf, shape)

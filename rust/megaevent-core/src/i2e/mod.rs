@@ -243,22 +243,43 @@ fn check_dims(height: usize, width: usize) -> Result<()> {
     Ok(())
 }
 
-/// Checks a batch of `n` images `(N, H, W, 3)` and returns the byte length of one.
-fn check_batch(images: &[u8], n: usize, height: usize, width: usize) -> Result<usize> {
-    check_dims(height, width)?;
-    let one = height * width * 3; // sides are at most 65535, so no overflow on 64 bits
-    if n.checked_mul(one) != Some(images.len()) {
-        return Err(Error::Length(format!(
-            "{n} RGB images of {height} x {width} need {} bytes, got {}",
-            n as u128 * one as u128,
-            images.len()
-        )));
+/// `n` RGB images `(N, H, W, 3)` u8, stacked in one buffer; `new` checks that the sizes agree.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageBatch<'a> {
+    pixels: &'a [u8],
+    n: usize,
+    height: usize,
+    width: usize,
+}
+
+impl<'a> ImageBatch<'a> {
+    pub fn new(pixels: &'a [u8], n: usize, height: usize, width: usize) -> Result<Self> {
+        check_dims(height, width)?;
+        let one = height * width * 3; // sides are at most 65535, so no overflow on 64 bits
+        if n.checked_mul(one) != Some(pixels.len()) {
+            return Err(Error::Length(format!(
+                "{n} RGB images of {height} x {width} need {} bytes, got {}",
+                n as u128 * one as u128,
+                pixels.len()
+            )));
+        }
+        Ok(ImageBatch { pixels, n, height, width })
     }
-    Ok(one)
+
+    /// `(N, H, W)`.
+    pub fn shape(&self) -> (usize, usize, usize) {
+        (self.n, self.height, self.width)
+    }
+
+    /// Image `i`, `(H, W, 3)` bytes.
+    pub fn image(&self, i: usize) -> &'a [u8] {
+        let one = self.height * self.width * 3;
+        &self.pixels[i * one..(i + 1) * one]
+    }
 }
 
 fn check_image(rgb: &[u8], height: usize, width: usize) -> Result<()> {
-    check_batch(rgb, 1, height, width).map(|_| ())
+    ImageBatch::new(rgb, 1, height, width).map(|_| ())
 }
 
 /// Events of one RGB image (`H * W * 3` u8, row-major). Random choices come from
@@ -314,21 +335,11 @@ pub fn frame_into(
     with_workspace(|ws| fused::frame_ws(ws, rgb, sensor, variant, seed, index, rep, out))
 }
 
-/// Published I2E of a batch: `images` `(N, H, W, 3)` u8 into `out` `(8, N, 2, H, W)` bytes 0/1
-/// (the reference's layout, channel 0 = ON). Image `i` uses `Rng::for_item(seed, first_index + i)`.
-#[allow(clippy::too_many_arguments)]
-pub fn published_batch(
-    images: &[u8],
-    n: usize,
-    height: usize,
-    width: usize,
-    p: &Published,
-    seed: u64,
-    first_index: u64,
-    out: &mut [u8],
-) -> Result<()> {
+/// Published I2E of a batch into `out` `(8, N, 2, H, W)` bytes 0/1 (the reference's layout,
+/// channel 0 = ON). Image `i` uses `Rng::for_item(seed, first_index + i)`.
+pub fn published_batch(images: ImageBatch, p: &Published, seed: u64, first_index: u64, out: &mut [u8]) -> Result<()> {
     p.validate()?;
-    let one = check_batch(images, n, height, width)?;
+    let (n, height, width) = images.shape();
     let plane = 2 * height * width;
     if n.checked_mul(plane).and_then(|v| v.checked_mul(PUBLISHED_STEPS)) != Some(out.len()) {
         return Err(Error::Length(format!("output of {} bytes for ({PUBLISHED_STEPS}, {n}, 2, {height}, {width})", out.len())));
@@ -344,57 +355,35 @@ pub fn published_batch(
         }
     }
     per_image.into_par_iter().enumerate().for_each(|(i, mut blocks)| {
-        let rgb = &images[i * one..(i + 1) * one];
+        let rgb = images.image(i);
         with_workspace(|ws| published::planes(&mut ws.published, rgb, height, width, p, seed, first_index + i as u64, &mut blocks));
     });
     Ok(())
 }
 
-/// Events of a batch `(N, H, W, 3)`, parallel over images; image `i` uses index `first_index + i`.
-pub fn events_batch(
-    images: &[u8],
-    n: usize,
-    height: usize,
-    width: usize,
-    variant: &Variant,
-    seed: u64,
-    first_index: u64,
-) -> Result<Vec<EventList>> {
+/// Events of a batch, parallel over images; image `i` uses index `first_index + i`.
+pub fn events_batch(images: ImageBatch, variant: &Variant, seed: u64, first_index: u64) -> Result<Vec<EventList>> {
     variant.validate()?;
-    let one = check_batch(images, n, height, width)?;
+    let (n, h, w) = images.shape();
     Ok((0..n)
         .into_par_iter()
         .map(|i| {
             let mut out = EventList::default();
-            with_workspace(|ws| {
-                events_ws(ws, &images[i * one..(i + 1) * one], height, width, variant, seed, first_index + i as u64, &mut out)
-            });
+            with_workspace(|ws| events_ws(ws, images.image(i), h, w, variant, seed, first_index + i as u64, &mut out));
             out
         })
         .collect())
 }
 
 /// Fused frames of a batch into `out`, the `N` frames of `rep` stacked; parallel over images.
-#[allow(clippy::too_many_arguments)]
-pub fn frames_batch(
-    images: &[u8],
-    n: usize,
-    height: usize,
-    width: usize,
-    variant: &Variant,
-    seed: u64,
-    first_index: u64,
-    rep: Representation,
-    out: FrameMut,
-) -> Result<()> {
+pub fn frames_batch(images: ImageBatch, variant: &Variant, seed: u64, first_index: u64, rep: Representation, out: FrameMut) -> Result<()> {
     variant.validate()?;
     rep.validate()?;
-    let one = check_batch(images, n, height, width)?;
+    let (n, height, width) = images.shape();
     let sensor = Sensor::new(width, height)?;
     let len = rep.frame_len(sensor);
     let run = |i: usize, frame: FrameMut| {
-        with_workspace(|ws| fused::frame_ws(ws, &images[i * one..(i + 1) * one], sensor, variant, seed, first_index + i as u64, rep, frame))
-            .map(|_| ())
+        with_workspace(|ws| fused::frame_ws(ws, images.image(i), sensor, variant, seed, first_index + i as u64, rep, frame)).map(|_| ())
     };
     macro_rules! stacked {
         ($buf:expr, $variant:ident) => {{
@@ -439,7 +428,9 @@ mod tests {
         assert!(events(&[0; 5], 1, 2, &v, 0, 0).is_err());
         assert!(events(&[], 0, 2, &v, 0, 0).is_err());
         let mut out = vec![0u8; 3];
-        assert!(published_batch(&[0; 6], 1, 1, 2, &Published::default(), 0, 0, &mut out).is_err());
+        assert!(ImageBatch::new(&[0; 5], 1, 1, 2).is_err());
+        let images = ImageBatch::new(&[0; 6], 1, 1, 2).unwrap();
+        assert!(published_batch(images, &Published::default(), 0, 0, &mut out).is_err());
     }
 
     #[test]
@@ -450,7 +441,7 @@ mod tests {
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let mut out = vec![0u8; 8 * n * 2 * h * w];
-            pool.install(|| published_batch(&images, n, h, w, &p, 9, 3, &mut out)).unwrap();
+            pool.install(|| published_batch(ImageBatch::new(&images, n, h, w).unwrap(), &p, 9, 3, &mut out)).unwrap();
             out
         };
         assert_eq!(run(1), run(3));
