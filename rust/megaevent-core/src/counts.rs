@@ -115,6 +115,27 @@ impl Counts {
         Ok(wraps)
     }
 
+    /// Zeroes the counts for [`Counts::add`]: counting by hand, as the fused I2E path does.
+    pub(crate) fn clear(&mut self) {
+        self.data.fill(0);
+        self.wrapped.clear();
+    }
+
+    /// Adds `n` events to `key`, noting in `wraps` each time the count passes a multiple of
+    /// 2^16; [`Counts::finish`] turns the notes into true counts.
+    #[inline]
+    pub(crate) fn add(&mut self, key: usize, n: u32, wraps: &mut Vec<usize>) {
+        let total = self.data[key] as u64 + n as u64;
+        self.data[key] = total as u16;
+        for _ in 0..total >> 16 {
+            wraps.push(key);
+        }
+    }
+
+    pub(crate) fn finish(&mut self, wraps: Vec<usize>) {
+        self.set_wrapped(wraps);
+    }
+
     /// Records the true count of every key that wrapped (`wraps` holds a key once per wrap).
     fn set_wrapped(&mut self, mut wraps: Vec<usize>) {
         self.wrapped.clear();
@@ -244,6 +265,21 @@ mod tests {
             let (on, _) = c.hists(false);
             assert_eq!((on.len(), on.max()), (1, hot as u32));
         }
+    }
+
+    #[test]
+    fn counts_added_by_hand_keep_their_true_value_past_u16() {
+        let mut c = Counts::zeros(Sensor::new(3, 2).unwrap());
+        c.data[4] = 9; // cleared below
+        c.clear();
+        let mut wraps = Vec::new();
+        for _ in 0..50 {
+            c.add(3, 3001, &mut wraps); // 150,050: wraps twice, on adds of more than one
+        }
+        c.add(5, 200_000, &mut wraps); // one add past three multiples of 2^16
+        c.add(0, 1, &mut wraps);
+        c.finish(wraps);
+        assert_eq!((0..12).map(|k| c.get(k)).collect::<Vec<_>>(), [1, 0, 0, 150_050, 0, 200_000, 0, 0, 0, 0, 0, 0]);
     }
 
     #[test]

@@ -143,29 +143,9 @@ pub fn render_into(
         return Err(Error::Length(format!("frame buffer of {out_len} for a frame of {len}")));
     }
     match (rep, out) {
-        (Representation::Accumulate { percentile }, FrameMut::U8(out)) => {
-            count_into(events, scratch, parallel)?;
-            accumulate_frame(&scratch.counts, percentile, out, parallel);
-        }
-        (Representation::CountMask { percentile }, FrameMut::U8(out)) => {
-            count_into(events, scratch, parallel)?;
-            countmask_frame(&scratch.counts, percentile, out, parallel);
-        }
-        (Representation::Histogram, FrameMut::U32(out)) => {
-            count_into(events, scratch, parallel)?;
-            let counts = &scratch.counts;
-            let (on, off) = out.split_at_mut(sensor.pixels());
-            for (px, pair) in counts.data.chunks_exact(2).enumerate() {
-                on[px] = pair[0] as u32;
-                off[px] = pair[1] as u32;
-            }
-            for &(key, count) in &counts.wrapped {
-                if key % 2 == 0 {
-                    on[key / 2] = count
-                } else {
-                    off[key / 2] = count
-                }
-            }
+        (Representation::Accumulate { .. } | Representation::CountMask { .. } | Representation::Histogram, out) => {
+            scratch.counts.count(events, parallel)?;
+            frame_from_counts(rep, &scratch.counts, out, parallel)?
         }
         (Representation::TimeSurface { max_window_ms }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest)?;
@@ -187,8 +167,29 @@ pub fn render_into(
     Ok(())
 }
 
-fn count_into(events: &Events, scratch: &mut Scratch, parallel: bool) -> Result<()> {
-    scratch.counts.count(events, parallel)
+/// The frames made from per-pixel counts alone (accumulate, countmask, histogram); also the
+/// fused I2E path's, which counts without an event list.
+pub(crate) fn frame_from_counts(rep: Representation, counts: &Counts, out: FrameMut, parallel: bool) -> Result<()> {
+    match (rep, out) {
+        (Representation::Accumulate { percentile }, FrameMut::U8(out)) => accumulate_frame(counts, percentile, out, parallel),
+        (Representation::CountMask { percentile }, FrameMut::U8(out)) => countmask_frame(counts, percentile, out, parallel),
+        (Representation::Histogram, FrameMut::U32(out)) => {
+            let (on, off) = out.split_at_mut(counts.sensor.pixels());
+            for (px, pair) in counts.data.chunks_exact(2).enumerate() {
+                on[px] = pair[0] as u32;
+                off[px] = pair[1] as u32;
+            }
+            for &(key, count) in &counts.wrapped {
+                if key % 2 == 0 {
+                    on[key / 2] = count
+                } else {
+                    off[key / 2] = count
+                }
+            }
+        }
+        _ => return Err(Error::invalid("output buffer type does not match the representation")),
+    }
+    Ok(())
 }
 
 /// Plane value lookup: `min(c, thr) / thr` for every count, cached for the small counts.
@@ -253,11 +254,12 @@ fn countmask_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: b
     let (mut joint, off) = counts.hists(parallel);
     joint.merge(&off);
     let norm = PlaneNorm::new(plane_threshold(&mut joint, percentile));
-    let pixel = |c_on: u32, c_off: u32| {
-        let g = if c_on + c_off > 0 { 255 } else { 0 };
-        [to_u8(norm.value(c_on)), g, to_u8(norm.value(c_off))]
-    };
-    paint(counts, out, parallel, pixel);
+    paint(counts, out, parallel, |c_on, c_off| countmask_rgb(norm.value(c_on), norm.value(c_off), c_on + c_off > 0));
+}
+
+/// Paper Eq. 1's pixel from the normalised counts: R = ON, B = OFF, G where any event fell.
+pub(crate) fn countmask_rgb(v_on: f32, v_off: f32, any: bool) -> [u8; 3] {
+    [to_u8(v_on), if any { 255 } else { 0 }, to_u8(v_off)]
 }
 
 /// Latest timestamp per pixel and polarity (`[2 * px]` ON, `[2 * px + 1]` OFF), `i64::MIN` if none.

@@ -1,36 +1,37 @@
 //! Fused I2E: per-pixel counts straight to a frame, without an event list.
 //!
-//! The frame rules are those of `render` (brief §3) applied to counts; `render`'s frame helpers
-//! are private, so the few lines that paint a frame from counts are restated here and pinned to
-//! `render::render` of the event list by tests (`frames_equal_render_of_the_event_list`).
+//! The saccade variant counts into `counts::Counts` and takes its frames from `render`'s own
+//! count-to-frame code. The published variant's counts are at most 8 per polarity, so it keeps
+//! per-image codes and paint tables of its own; tests pin both to `render::render` of the event
+//! list (`frames_equal_render_of_the_event_list`).
 
 use super::saccade::{self, Sink};
 use super::simd::Paint;
 use super::{events_ws, published, EventList, Variant, Workspace};
 use crate::column::{Column, Dtype, Events, Sensor};
 use crate::error::{Error, Result};
-use crate::percentile::{plane_threshold, CountHist};
-use crate::render::{accumulate_rgb, render_into, to_u8, FrameMut, Representation, Scratch};
+use crate::render::{frame_from_counts, render_into, to_u8, FrameMut, Representation, Scratch};
 
-/// ON and OFF counts per pixel (`H * W` each), or the published variant's codes `9 ON + OFF`.
+/// The saccade variant's per-pixel counts (those every event frame is made from), or the
+/// published variant's codes `16 ON + OFF`.
 #[derive(Default)]
 pub(crate) struct Counts {
-    on: Vec<u32>,
-    off: Vec<u32>,
+    counts: Option<crate::counts::Counts>,
     code: Vec<u8>,
 }
 
 struct CountSink<'a> {
-    on: &'a mut [u32],
-    off: &'a mut [u32],
-    w: usize,
+    counts: &'a mut crate::counts::Counts,
+    wraps: Vec<usize>,
+    events: u64,
 }
 
 impl Sink for CountSink<'_> {
     #[inline]
     fn fire(&mut self, _step: usize, x: usize, y: usize, on: bool, n: u32) {
-        let plane = if on { &mut *self.on } else { &mut *self.off };
-        plane[y * self.w + x] += n;
+        let key = 2 * (y * self.counts.sensor.width + x) + !on as usize;
+        self.counts.add(key, n, &mut self.wraps);
+        self.events += n as u64;
     }
 }
 
@@ -79,24 +80,18 @@ pub(crate) fn frame_ws(
         // Index k of a histogram counts the pixels with k events of that polarity.
         return Ok((1..on.len()).map(|k| k as u64 * (on[k] + off[k])).sum());
     }
-    for plane in [&mut c.on, &mut c.off] {
-        plane.clear();
-        plane.resize(h * w, 0);
-    }
-    if let Variant::Saccade(s) = variant {
-        let mut sink = CountSink { on: &mut c.on, off: &mut c.off, w };
-        saccade::run(&mut ws.saccade, rgb, h, w, s, seed, index, &mut sink);
-    }
-    match (rep, out) {
-        (Representation::Accumulate { percentile }, FrameMut::U8(out)) => accumulate(&c.on, &c.off, percentile, out),
-        (Representation::CountMask { percentile }, FrameMut::U8(out)) => countmask(&c.on, &c.off, percentile, out),
-        (Representation::Histogram, FrameMut::U32(out)) => {
-            out[..h * w].copy_from_slice(&c.on);
-            out[h * w..].copy_from_slice(&c.off);
-        }
-        _ => return Err(Error::invalid("output buffer type does not match the representation")),
-    }
-    Ok(c.on.iter().chain(&c.off).map(|&v| v as u64).sum())
+    let Variant::Saccade(s) = variant else { unreachable!("the published variant returned above") };
+    let counts = match &mut c.counts {
+        Some(counts) if counts.sensor == sensor => counts,
+        slot => slot.insert(crate::counts::Counts::zeros(sensor)),
+    };
+    counts.clear();
+    let mut sink = CountSink { counts, wraps: Vec::new(), events: 0 };
+    saccade::run(&mut ws.saccade, rgb, h, w, s, seed, index, &mut sink);
+    let (wraps, events) = (sink.wraps, sink.events);
+    counts.finish(wraps);
+    frame_from_counts(rep, counts, out, false)?;
+    Ok(events)
 }
 
 /// Codes `16 ON + OFF` (both at most 8) to a frame through per-image tables; `on` and `off` are
@@ -125,7 +120,7 @@ fn frame_from_codes(rep: Representation, code: &[u8], on: &[u64; 9], off: &[u64;
     Ok(())
 }
 
-/// [`accumulate_rgb`] as paint tables: ON wins where `v_on >= v_off`, compared through joint
+/// `render`'s accumulate pixel as paint tables: ON wins where `v_on >= v_off`, compared through joint
 /// ranks of the 18 values.
 fn accumulate_tables(f_on: &impl Fn(u32) -> f32, f_off: &impl Fn(u32) -> f32) -> Paint {
     let (v_on, v_off): (Vec<f32>, Vec<f32>) = ((0..9).map(f_on).collect(), (0..9).map(f_off).collect());
@@ -141,22 +136,13 @@ fn accumulate_tables(f_on: &impl Fn(u32) -> f32, f_off: &impl Fn(u32) -> f32) ->
     Paint::Accumulate { rank_on, rank_off, gb, rg }
 }
 
-/// [`countmask_pixel`] as paint tables: R from ON, B from OFF on the joint scale.
+/// `render`'s countmask pixel as paint tables: R from ON, B from OFF on the joint scale.
 fn countmask_tables(f: &impl Fn(u32) -> f32) -> Paint {
     let mut r = [0u8; 16];
     for (c, v) in r.iter_mut().enumerate().take(9) {
         *v = to_u8(f(c as u32));
     }
     Paint::CountMask { r, b: r }
-}
-
-/// The multiset of non-zero counts of a dense histogram (`dense[v]` = pixels with count `v`).
-fn multiset(dense: &[u64]) -> CountHist {
-    let mut h = CountHist::new();
-    for (v, &k) in dense.iter().enumerate().skip(1) {
-        h.extend(std::iter::repeat_n(v as u32, k as usize));
-    }
-    h
 }
 
 /// `plane_threshold` of the non-zero counts of a dense histogram, without expanding it: NumPy's
@@ -205,95 +191,21 @@ fn norm(thr: Option<f64>) -> impl Fn(u32) -> f32 {
     move |c| thr.map_or(0.0, |t| (c as f32).min(t) / t)
 }
 
-/// Non-zero counts of a plane: counted densely below `DENSE` in eight interleaved partial
-/// histograms (so runs of zeros do not serialise on one counter), larger ones one by one.
-fn hist(plane: &[u32]) -> CountHist {
-    const DENSE: usize = 256;
-    let mut part = [[0u32; DENSE]; 8];
-    let mut big = Vec::new();
-    let mut chunks = plane.chunks_exact(8);
-    for c in &mut chunks {
-        if c.iter().fold(0, |a, &v| a | v) == 0 {
-            continue; // most pixels of a frame have no event; zero counts are not counted
-        }
-        for (lane, &v) in c.iter().enumerate() {
-            match part[lane].get_mut(v as usize) {
-                Some(k) => *k += 1,
-                None => big.push(v),
-            }
-        }
-    }
-    for &v in chunks.remainder() {
-        match part[0].get_mut(v as usize) {
-            Some(k) => *k += 1,
-            None => big.push(v),
-        }
-    }
-    let dense: Vec<u64> = (0..DENSE).map(|v| part.iter().map(|p| p[v] as u64).sum()).collect();
-    let mut h = multiset(&dense);
-    h.extend(big);
-    h
-}
-
-/// Values of `f(c)` for `c < LUT`, so the paint loop needs no division.
-const LUT: usize = 256;
-
-fn lut(f: &impl Fn(u32) -> f32) -> Vec<f32> {
-    (0..LUT as u32).map(f).collect()
-}
-
-#[inline]
-fn lookup(table: &[f32], f: &impl Fn(u32) -> f32, c: u32) -> f32 {
-    table.get(c as usize).copied().unwrap_or_else(|| f(c))
-}
-
-fn accumulate(on: &[u32], off: &[u32], percentile: f64, out: &mut [u8]) {
-    let f_on = norm(plane_threshold(&mut hist(on), percentile));
-    let f_off = norm(plane_threshold(&mut hist(off), percentile));
-    let (t_on, t_off) = (lut(&f_on), lut(&f_off));
-    out.fill(255);
-    for_each_event_pixel(on, off, |i, a, b| {
-        out[3 * i..3 * i + 3].copy_from_slice(&accumulate_rgb(lookup(&t_on, &f_on, a), lookup(&t_off, &f_off, b)));
-    });
-}
-
-/// Calls `f(pixel, on, off)` for the pixels with an event, skipping empty runs of eight.
-#[inline(always)]
-fn for_each_event_pixel(on: &[u32], off: &[u32], mut f: impl FnMut(usize, u32, u32)) {
-    for (k, (a8, b8)) in on.chunks(8).zip(off.chunks(8)).enumerate() {
-        if a8.iter().chain(b8).fold(0, |acc, &v| acc | v) == 0 {
-            continue;
-        }
-        for (j, (&a, &b)) in a8.iter().zip(b8).enumerate() {
-            if a | b != 0 {
-                f(8 * k + j, a, b);
-            }
-        }
-    }
-}
-
-/// `render`'s countmask pixel: R = ON, B = OFF on the joint scale, G where any event fell.
-#[inline]
-fn countmask_pixel(f: &impl Fn(u32) -> f32, on: u32, off: u32) -> [u8; 3] {
-    if on | off == 0 {
-        return [0, 0, 0];
-    }
-    [to_u8(f(on)), 255, to_u8(f(off))]
-}
-
-fn countmask(on: &[u32], off: &[u32], percentile: f64, out: &mut [u8]) {
-    let mut joint = hist(on);
-    joint.merge(&hist(off));
-    let f = norm(plane_threshold(&mut joint, percentile));
-    let t = lut(&f);
-    out.fill(0);
-    for_each_event_pixel(on, off, |i, a, b| out[3 * i..3 * i + 3].copy_from_slice(&countmask_pixel(&|c| lookup(&t, &f, c), a, b)));
-}
-
 #[cfg(test)]
 mod tests {
     use super::super::{events, frame_into, Published, Saccade};
     use super::*;
+    use crate::percentile::{plane_threshold, CountHist};
+    use crate::render::{accumulate_rgb, countmask_rgb};
+
+    /// The multiset of non-zero counts of a dense histogram (`dense[v]` = pixels with count `v`).
+    fn multiset(dense: &[u64]) -> CountHist {
+        let mut h = CountHist::new();
+        for (v, &k) in dense.iter().enumerate().skip(1) {
+            h.extend(std::iter::repeat_n(v as u32, k as usize));
+        }
+        h
+    }
     use crate::render::{render, FrameBuf};
 
     fn image(h: usize, w: usize) -> Vec<u8> {
@@ -333,7 +245,7 @@ mod tests {
                 for off in 0..9u32 {
                     let code = (16 * on + off) as u8;
                     assert_eq!(acc.pixel(code), accumulate_rgb(f_on(on), f_off(off)), "{t_on:?} {t_off:?} {on} {off}");
-                    assert_eq!(mask.pixel(code), countmask_pixel(&f_on, on, off));
+                    assert_eq!(mask.pixel(code), countmask_rgb(f_on(on), f_on(off), on + off > 0));
                 }
             }
         }
