@@ -36,14 +36,10 @@ def _sensor(sensor_size: Sequence[int]) -> Tuple[int, int]:
     return width, height
 
 
-def _check_rep(representation: str) -> None:
-    if representation not in REPRESENTATIONS:
-        raise ValueError(f"unknown representation {representation!r}; choose one of {REPRESENTATIONS}")
-
-
 def _representation(representation: str, percentile: float, max_window_ms: float, bins: int, tau_us: float) -> Tuple[str, float, float, int, float]:
     """The ``(name, percentile, max_window_ms, bins, tau_us)`` tuple every binding takes."""
-    _check_rep(representation)
+    if representation not in REPRESENTATIONS:
+        raise ValueError(f"unknown representation {representation!r}; choose one of {REPRESENTATIONS}")
     if isinstance(bins, bool) or int(bins) != bins or bins < 1:
         raise ValueError(f"bins must be a positive integer, got {bins!r}")
     return representation, float(percentile), float(max_window_ms), int(bins), float(tau_us)

@@ -122,7 +122,7 @@ impl Counts {
     }
 
     /// Adds `n` events to `key`, noting in `wraps` each time the count passes a multiple of
-    /// 2^16; [`Counts::finish`] turns the notes into true counts.
+    /// 2^16; [`Counts::set_wrapped`] turns the notes into true counts.
     #[inline]
     pub(crate) fn add(&mut self, key: usize, n: u32, wraps: &mut Vec<usize>) {
         let total = self.data[key] as u64 + n as u64;
@@ -132,12 +132,8 @@ impl Counts {
         }
     }
 
-    pub(crate) fn finish(&mut self, wraps: Vec<usize>) {
-        self.set_wrapped(wraps);
-    }
-
     /// Records the true count of every key that wrapped (`wraps` holds a key once per wrap).
-    fn set_wrapped(&mut self, mut wraps: Vec<usize>) {
+    pub(crate) fn set_wrapped(&mut self, mut wraps: Vec<usize>) {
         self.wrapped.clear();
         wraps.sort_unstable();
         for run in wraps.chunk_by(|a, b| a == b) {
@@ -278,7 +274,7 @@ mod tests {
         }
         c.add(5, 200_000, &mut wraps); // one add past three multiples of 2^16
         c.add(0, 1, &mut wraps);
-        c.finish(wraps);
+        c.set_wrapped(wraps);
         assert_eq!((0..12).map(|k| c.get(k)).collect::<Vec<_>>(), [1, 0, 0, 150_050, 0, 200_000, 0, 0, 0, 0, 0, 0]);
     }
 

@@ -5,8 +5,10 @@
 //! with one AVX2 gather and packed to 24 bytes with one shuffle.
 
 use crate::counts::Counts;
-use crate::percentile::PAIR;
 use rayon::prelude::*;
+
+/// Pixels whose ON and OFF counts are both below this are painted from [`PairTable`].
+const PAIR: usize = 32;
 
 /// Pixels of every pair with both counts below [`PAIR`], as little-endian `[r, g, b, 0]` words
 /// at `on * PAIR + off`.

@@ -200,10 +200,6 @@ mod tests {
     }
 }
 
-/// Pixels whose ON and OFF counts are both below this are painted from a table of ready-made
-/// pixels (`paint.rs`).
-pub const PAIR: usize = 32;
-
 /// The histograms of the non-zero ON and of the non-zero OFF counts of interleaved
 /// `[on, off]` planes.
 pub fn pair_marginals(data: &[u16]) -> (CountHist, CountHist) {

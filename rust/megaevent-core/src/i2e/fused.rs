@@ -16,7 +16,7 @@ use crate::render::{frame_from_counts, render_into, to_u8, FrameMut, Representat
 /// published variant's codes `16 ON + OFF`.
 #[derive(Default)]
 pub(crate) struct Counts {
-    counts: Option<crate::counts::Counts>,
+    planes: Option<crate::counts::Counts>,
     code: Vec<u8>,
 }
 
@@ -81,7 +81,7 @@ pub(crate) fn frame_ws(
         return Ok((1..on.len()).map(|k| k as u64 * (on[k] + off[k])).sum());
     }
     let Variant::Saccade(s) = variant else { unreachable!("the published variant returned above") };
-    let counts = match &mut c.counts {
+    let counts = match &mut c.planes {
         Some(counts) if counts.sensor == sensor => counts,
         slot => slot.insert(crate::counts::Counts::zeros(sensor)),
     };
@@ -89,7 +89,7 @@ pub(crate) fn frame_ws(
     let mut sink = CountSink { counts, wraps: Vec::new(), events: 0 };
     saccade::run(&mut ws.saccade, rgb, h, w, s, seed, index, &mut sink);
     let (wraps, events) = (sink.wraps, sink.events);
-    counts.finish(wraps);
+    counts.set_wrapped(wraps);
     frame_from_counts(rep, counts, out, false)?;
     Ok(events)
 }
