@@ -341,10 +341,15 @@ fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec<f64>, out:
 
 /// Renders one window into a freshly allocated buffer (convenience for single frames).
 pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: i64) -> Result<FrameBuf> {
-    let len = rep.frame_len(sensor);
-    let mut buf = FrameBuf::zeros(rep.dtype(), len);
-    with_scratch(sensor, |scratch| render_into(rep, events, sensor, t_end, scratch, buf.as_mut(), true))?;
+    let mut buf = FrameBuf::zeros(rep.dtype(), rep.frame_len(sensor));
+    render_to(rep, events, sensor, t_end, buf.as_mut())?;
     Ok(buf)
+}
+
+/// [`render`] into a caller's buffer of `rep.frame_len(sensor)` elements, whose old contents
+/// never matter: every element is written (so a binding may hand it memory it never zeroed).
+pub fn render_to(rep: Representation, events: &Events, sensor: Sensor, t_end: i64, out: FrameMut) -> Result<()> {
+    with_scratch(sensor, |scratch| render_into(rep, events, sensor, t_end, scratch, out, true))
 }
 
 /// Runs `f` with this thread's scratch planes for `sensor`, so frame after frame (and call after
@@ -464,6 +469,41 @@ mod tests {
         let sensor = Sensor::new(3, 1).unwrap();
         let outer = with_scratch(sensor, |_| frame_u8(Representation::Accumulate { percentile: 99.0 }, &[(1, 0, 0, 0)], 3, 1));
         assert_eq!(outer, vec![255, 255, 255, 0, 0, 255, 255, 255, 255]);
+    }
+
+    #[test]
+    fn every_representation_overwrites_the_whole_buffer() {
+        // What `render_to`'s callers rely on when they pass memory that was never zeroed.
+        let sensor = Sensor::new(5, 3).unwrap();
+        let reps = [
+            Representation::Accumulate { percentile: 99.0 },
+            Representation::CountMask { percentile: 99.0 },
+            Representation::Histogram,
+            Representation::TimeSurface { max_window_ms: 30.0 },
+            Representation::Voxel { bins: 3 },
+            Representation::ExpTimeSurface { tau_us: 5000.0 },
+        ];
+        for ev in [vec![], vec![(0u16, 0u16, 10i64, 1i8), (4, 2, 20, 0), (4, 2, 30, -1), (2, 1, 40, 1)]] {
+            let owned = Owned::new(&ev);
+            for rep in reps {
+                let len = rep.frame_len(sensor);
+                let mut frames = [FrameBuf::zeros(rep.dtype(), len), FrameBuf::zeros(rep.dtype(), len)];
+                match &mut frames[1] {
+                    FrameBuf::U8(v) => v.fill(0xAB),
+                    FrameBuf::U32(v) => v.fill(0xDEAD_BEEF),
+                    FrameBuf::F32(v) => v.fill(f32::NAN),
+                }
+                for f in &mut frames {
+                    render_to(rep, &owned.events(), sensor, 50, f.as_mut()).unwrap();
+                }
+                let bits = |f: &FrameBuf| match f {
+                    FrameBuf::U8(v) => v.iter().map(|&x| x as u32).collect::<Vec<_>>(),
+                    FrameBuf::U32(v) => v.clone(),
+                    FrameBuf::F32(v) => v.iter().map(|x| x.to_bits()).collect(),
+                };
+                assert_eq!(bits(&frames[0]), bits(&frames[1]), "{rep:?}, {} events", ev.len());
+            }
+        }
     }
 
     #[test]

@@ -1,12 +1,13 @@
 //! Windowing, rendering and noise: argument conversion only, work runs without the GIL.
 
 use crate::columns::{ColumnSpec, EventSpec};
-use crate::error::PyCoreResult;
+use crate::error::{CoreError, PyCoreResult};
 use crate::params::{to_numpy, RepresentationArgs};
 use megaevent_core::noise::{noise_batch, NoiseParams};
+use megaevent_core::render::FrameMut;
 use megaevent_core::window::{windows, WindowSpec};
-use megaevent_core::{batch, render, Error, FrameBuf, Sensor, Window};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
+use megaevent_core::{batch, render, Error, FrameBuf, FrameDtype, Sensor, Window};
+use numpy::{Element, PyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
 
 /// `(K, 4)` int64 rows of (begin, end, t_start, t_end).
@@ -41,14 +42,34 @@ pub fn render_frame<'py>(
     t_end: i64,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
     let rep = representation.build()?;
-    let result: PyCoreResult<(FrameBuf, Vec<usize>)> = (|| {
-        let ev = events.events()?;
-        let sensor = Sensor::new(width, height)?;
-        let buf = py.detach(|| render::render(rep, &ev, sensor, t_end))?;
-        Ok((buf, rep.shape(sensor)))
-    })();
-    let (buf, shape) = result?;
-    to_numpy(py, buf, shape)
+    let ev = events.events().map_err(CoreError)?;
+    let sensor = Sensor::new(width, height).map_err(CoreError)?;
+    let shape = rep.shape(sensor);
+    let draw = |out: FrameMut| render::render_to(rep, &ev, sensor, t_end, out);
+    match rep.dtype() {
+        FrameDtype::U8 => filled_array(py, &shape, |s| draw(FrameMut::U8(s))),
+        FrameDtype::U32 => filled_array(py, &shape, |s| draw(FrameMut::U32(s))),
+        FrameDtype::F32 => filled_array(py, &shape, |s| draw(FrameMut::F32(s))),
+    }
+}
+
+/// A new array of `shape` that `fill` writes whole, without the GIL. NumPy's memory is not
+/// zeroed first: zeroing a 1280 x 720 frame cost a tenth of a millisecond, all of it wasted.
+fn filled_array<'py, T: Element + Send>(
+    py: Python<'py>,
+    shape: &[usize],
+    fill: impl FnOnce(&mut [T]) -> megaevent_core::Result<()> + Send,
+) -> PyResult<Bound<'py, PyUntypedArray>> {
+    // SAFETY: no element is read before it is written: `fill` is `render_to`, which writes
+    // every element (tested in the core crate), and on an error the array is dropped unread.
+    // T is a plain number, so dropping it unwritten is sound.
+    let array = unsafe { PyArray::<T, _>::new(py, shape, false) };
+    {
+        let mut rw = array.readwrite();
+        let slice = rw.as_slice_mut().expect("a new C-ordered array is contiguous");
+        py.detach(|| fill(slice)).map_err(CoreError)?;
+    }
+    Ok(array.into_any().cast_into::<PyUntypedArray>()?)
 }
 
 /// Renders every window given as `(K, 4)` rows of `window_table`, stacked on a new first axis.
