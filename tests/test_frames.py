@@ -114,6 +114,39 @@ def test_pixels_past_65535_events_keep_their_true_count(n_other):
         np.testing.assert_array_equal(frames.countmask(both, (260, 200), q), ref.countmask(both, 260, 200, q))
 
 
+COUNT_FRAMES = {
+    "accumulate": lambda ev, w, h: ref.accumulate(ev, w, h),
+    "countmask": lambda ev, w, h: ref.countmask(ev, w, h),
+    "histogram": lambda ev, w, h: np.stack(ref.counts(ev, w, h)),
+}
+
+
+@pytest.mark.parametrize("rep", list(COUNT_FRAMES))
+def test_sparse_and_dense_frames_in_turn_leave_no_counts_behind(rep):
+    # A stream with fewer events than 1/128 of the sensor's 2 * W * H counts touches and resets
+    # only its own pixels; dense and sparse frames in turn (one thread's planes reused), with a
+    # hot pixel wrapping past 2^16 inside a sparse one, must each match NumPy.
+    rng = np.random.default_rng(12)
+    w, h = 2100, 2000
+    hot = make_events(np.full(65_540, 7), np.full(65_540, 3), np.arange(65_540), np.ones(65_540))
+    for n in [0, 70_000, 30, 700_000, 3_000, 65_000, 1]:
+        ev = stream(rng, w, h, n)
+        if n == 30:
+            ev = np.concatenate([make_events(ev["x"], ev["y"], ev["t"], ev["p"]), hot])
+        np.testing.assert_array_equal(frames.render(ev, (w, h), rep), COUNT_FRAMES[rep](ev, w, h), err_msg=f"{n} events")
+
+
+def test_windows_of_uneven_density_match_numpy():
+    # Bursts and lulls: batched windows, some counted sparsely and some densely, on reused planes.
+    rng = np.random.default_rng(13)
+    w, h = 640, 480
+    parts = [stream(rng, w, h, n, span=50_000) for n in (20_000, 100, 30, 0, 50, 5_000, 40_000, 10, 20, 4_000, 70, 90)]
+    ev = np.concatenate([make_events(p["x"], p["y"], p["t"] + 50_000 * k, p["p"]) for k, p in enumerate(parts)])
+    out = frames.render_windows(ev, (w, h), 50_000, keep_partial=True)
+    for k, (b, e, _, _) in enumerate(frames.windows(ev, 50_000, keep_partial=True)):
+        np.testing.assert_array_equal(out[k], ref.accumulate(ev[b:e], w, h), err_msg=f"window {k}")
+
+
 def test_hot_pixel_beyond_histogram_range_is_normalised_exactly():
     rng = np.random.default_rng(4)
     ev = stream(rng, 20, 10, 5000)

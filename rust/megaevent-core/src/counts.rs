@@ -15,6 +15,11 @@ const PARTITION_MIN_EVENTS: usize = 1 << 18;
 const BAND_PIXELS: usize = 1 << 15;
 const BAND_KEYS: usize = 2 * BAND_PIXELS;
 
+/// Streams with at most one event per this many keys are counted sparsely: the keys they touch
+/// are listed, so the histogram, the paint and the next count's reset visit those keys alone
+/// instead of the whole sensor (three passes over 3.7 MB at 1280 x 720).
+const SPARSE_KEYS_PER_EVENT: usize = 128;
+
 /// ON and OFF counts of every pixel, interleaved (`[2 * pixel]` ON, `[2 * pixel + 1]` OFF) so an
 /// event touches one cache line. Counts are kept modulo 2^16, which halves the memory every pass
 /// reads; the rare pixel that passes 65,535 events keeps its true count in `wrapped`.
@@ -24,11 +29,25 @@ pub struct Counts {
     pub data: Vec<u16>,
     /// `(key, true count)` of every key whose count wrapped, sorted by key.
     pub wrapped: Vec<(usize, u32)>,
+    /// After a sparse count, every key whose count is not zero, each once; `None` after a dense
+    /// count, when any key may be non-zero.
+    nonzero: Option<Vec<u32>>,
 }
 
 impl Counts {
     pub fn zeros(sensor: Sensor) -> Self {
-        Counts { sensor, data: vec![0; 2 * sensor.pixels()], wrapped: Vec::new() }
+        Counts { sensor, data: vec![0; 2 * sensor.pixels()], wrapped: Vec::new(), nonzero: Some(Vec::new()) }
+    }
+
+    /// The only keys with a non-zero count, when the last count was sparse.
+    pub fn nonzero_keys(&self) -> Option<&[u32]> {
+        self.nonzero.as_deref()
+    }
+
+    /// Treats the counts as dense, as after a dense count (for tests of the sparse paths).
+    #[cfg(test)]
+    pub(crate) fn forget_sparse(&mut self) {
+        self.nonzero = None;
     }
 
     /// Counts every event of `events` (partitioned over the thread pool for long streams).
@@ -42,6 +61,12 @@ impl Counts {
     /// `parallel` lets one long stream use the thread pool (batches leave it off and
     /// parallelise over frames).
     pub fn count(&mut self, events: &Events, parallel: bool) -> Result<()> {
+        if events.len().saturating_mul(SPARSE_KEYS_PER_EVENT) <= self.data.len() {
+            let wraps = self.count_sparse(events);
+            self.set_wrapped(wraps?);
+            return Ok(());
+        }
+        self.nonzero = None;
         let wraps = if events.len() >= PARTITION_MIN_EVENTS && self.sensor.pixels() > BAND_PIXELS {
             let threads = if parallel { rayon::current_num_threads() } else { 1 };
             self.count_partitioned(events, threads)?
@@ -50,6 +75,35 @@ impl Counts {
         };
         self.set_wrapped(wraps);
         Ok(())
+    }
+
+    /// Zeroes the keys the last count touched (or everything, after a dense count), then counts
+    /// directly, listing each key as it leaves zero. The list stays exact when counting stops
+    /// early at an event off the sensor, so the next count still starts from zeros.
+    fn count_sparse(&mut self, events: &Events) -> Result<Vec<usize>> {
+        let (data, sensor) = (&mut self.data, self.sensor);
+        match &self.nonzero {
+            Some(keys) => keys.iter().for_each(|&k| data[k as usize] = 0),
+            None => data.fill(0),
+        }
+        let nonzero = self.nonzero.get_or_insert_with(Vec::new);
+        nonzero.clear();
+        let mut wraps = Vec::new();
+        let counted = for_each_keys(events, sensor, |keys| {
+            for &key in keys {
+                let c = &mut data[key as usize];
+                if *c == 0 {
+                    nonzero.push(key);
+                }
+                bump(c, key as usize, &mut wraps);
+            }
+        });
+        if !wraps.is_empty() {
+            // A count that wrapped to zero was listed again when it left zero the second time.
+            nonzero.sort_unstable();
+            nonzero.dedup();
+        }
+        counted.map(|()| wraps)
     }
 
     /// One pass of increments straight into the planes (small sensors and short streams,
@@ -111,10 +165,12 @@ impl Counts {
         Ok(wraps)
     }
 
-    /// Zeroes the counts for [`Counts::add`]: counting by hand, as the fused I2E path does.
+    /// Zeroes the counts for [`Counts::add`]: counting by hand, as the fused I2E path does
+    /// (which may touch any key, so the counts are dense from here on).
     pub(crate) fn clear(&mut self) {
         self.data.fill(0);
         self.wrapped.clear();
+        self.nonzero = None;
     }
 
     /// Adds `n` events to `key`, noting in `wraps` each time the count passes a multiple of
@@ -156,7 +212,13 @@ impl Counts {
 
     /// Histograms of the non-zero ON and OFF counts.
     pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
-        let (mut on, mut off) = if parallel {
+        let (mut on, mut off) = if let Some(keys) = &self.nonzero {
+            let (mut on, mut off) = (CountHist::new(), CountHist::new());
+            for &k in keys {
+                if k % 2 == 0 { &mut on } else { &mut off }.add(self.data[k as usize] as u32);
+            }
+            Some((on, off))
+        } else if parallel {
             self.data.par_chunks(2 * 65536).map(pair_marginals).reduce_with(|(mut on, mut off), (b_on, b_off)| {
                 on.merge(&b_on);
                 off.merge(&b_off);
@@ -295,6 +357,46 @@ mod tests {
             assert_eq!((0..want.len()).map(|k| c.get(k)).collect::<Vec<_>>(), want, "{w}x{h}");
             let (on, _) = c.hists(false);
             assert_eq!((on.len(), on.max()), (1, hot as u32));
+        }
+    }
+
+    #[test]
+    fn one_counts_reused_for_sparse_and_dense_streams_stays_exact() {
+        // Sparse counts reset only the keys they listed, so each stream must still see zeros
+        // wherever it has no event, whatever was counted before (including a stream that stopped
+        // at an event off the sensor, and a hot pixel that wraps past 2^16 while sparse). The
+        // sensor's 8.4 M keys count up to 65,625 events sparsely: room for one pixel to wrap.
+        let sensor = Sensor::new(2100, 2000).unwrap();
+        let stream = |n: usize, step: usize, off: i8| -> Vec<(u16, u16, i64, i8)> {
+            (0..n).map(|i| ((i * step % 2100) as u16, (i * 7 % 2000) as u16, i as i64, (i % 2) as i8 - off)).collect()
+        };
+        let mut hot = stream(80, 13, 0);
+        hot.extend((0..65536 + 5).map(|i| (17u16, 3u16, i as i64, 1i8)));
+        let mut bad = stream(5000, 3, 1);
+        bad[4000].0 = 5000;
+        let streams = [stream(400_000, 1, 0), stream(3000, 29, 1), hot, bad, stream(1000, 31, 0), stream(200_000, 3, 1), stream(10, 1, 0)];
+        let mut c = Counts::zeros(sensor);
+        for (i, ev) in streams.iter().enumerate() {
+            let owned = Owned::new(ev);
+            if i == 3 {
+                assert!(c.count(&owned.events(), true).is_err());
+                continue;
+            }
+            c.count(&owned.events(), true).unwrap();
+            let want = serial_counts(ev, sensor);
+            assert_eq!((0..want.len()).map(|k| c.get(k)).collect::<Vec<_>>(), want, "stream {i}");
+            assert_eq!(c.nonzero_keys().is_some(), ev.len() * SPARSE_KEYS_PER_EVENT <= want.len(), "stream {i}");
+            if let Some(keys) = c.nonzero_keys() {
+                let mut listed = keys.to_vec();
+                listed.sort_unstable();
+                let truth: Vec<u32> = (0..want.len() as u32).filter(|&k| want[k as usize] > 0).collect();
+                assert_eq!(listed, truth, "stream {i} lists each non-zero key once");
+            }
+            let (on, off) = c.hists(false);
+            let mut dense = c.clone();
+            dense.forget_sparse();
+            let (d_on, d_off) = dense.hists(false);
+            assert_eq!((on.len(), on.max(), off.len(), off.max()), (d_on.len(), d_on.max(), d_off.len(), d_off.max()), "stream {i}");
         }
     }
 

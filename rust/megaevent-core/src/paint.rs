@@ -23,6 +23,27 @@ impl PairTable {
         }
         PairTable(t)
     }
+
+    /// The pixel of a pair below [`PAIR`], if it is one.
+    #[inline]
+    fn get(&self, on: usize, off: usize) -> Option<[u8; 3]> {
+        ((on | off) < PAIR).then(|| self.colour(on, off))
+    }
+
+    #[inline]
+    fn colour(&self, on: usize, off: usize) -> [u8; 3] {
+        let [r, g, b, _] = self.0[on * PAIR + off].to_le_bytes();
+        [r, g, b]
+    }
+}
+
+/// Fills `out` with one pixel over and over (a memset for the grey backgrounds every frame has).
+fn fill_pixels(out: &mut [u8], colour: [u8; 3]) {
+    if colour[0] == colour[1] && colour[1] == colour[2] {
+        out.fill(colour[0]);
+    } else {
+        out.chunks_exact_mut(3).for_each(|px| px.copy_from_slice(&colour));
+    }
 }
 
 /// Writes `pixel(on, off)` for every pixel of `counts` into `out` (3 bytes a pixel), in parallel
@@ -30,11 +51,22 @@ impl PairTable {
 pub(crate) fn paint(counts: &Counts, out: &mut [u8], parallel: bool, pixel: impl Fn(u32, u32) -> [u8; 3] + Sync) {
     const PIXELS: usize = 16384;
     let table = PairTable::new(&pixel);
-    let block = |(rgb, pairs): (&mut [u8], &[u16])| paint_block(rgb, pairs, &table, &pixel);
-    if parallel {
-        out.par_chunks_mut(3 * PIXELS).zip(counts.data.par_chunks(2 * PIXELS)).for_each(block);
+    if let Some(keys) = counts.nonzero_keys() {
+        // Sparse counts: the background everywhere, then the listed pixels (a pixel with both
+        // polarities is listed twice and painted twice, the same way).
+        fill_pixels(out, table.colour(0, 0));
+        for &key in keys {
+            let px = key as usize / 2;
+            let (on, off) = (counts.data[2 * px] as usize, counts.data[2 * px + 1] as usize);
+            out[3 * px..3 * px + 3].copy_from_slice(&table.get(on, off).unwrap_or_else(|| pixel(on as u32, off as u32)));
+        }
     } else {
-        block((out, &counts.data));
+        let block = |(rgb, pairs): (&mut [u8], &[u16])| paint_block(rgb, pairs, &table, &pixel);
+        if parallel {
+            out.par_chunks_mut(3 * PIXELS).zip(counts.data.par_chunks(2 * PIXELS)).for_each(block);
+        } else {
+            block((out, &counts.data));
+        }
     }
     for &(key, _) in &counts.wrapped {
         let px = key / 2;
@@ -51,13 +83,7 @@ fn paint_block(rgb: &mut [u8], pairs: &[u16], table: &PairTable, pixel: &impl Fn
 fn paint_scalar(rgb: &mut [u8], pairs: &[u16], table: &PairTable, pixel: &impl Fn(u32, u32) -> [u8; 3]) {
     for (px, pair) in rgb.chunks_exact_mut(3).zip(pairs.chunks_exact(2)) {
         let (on, off) = (pair[0] as usize, pair[1] as usize);
-        let colour = if (on | off) < PAIR {
-            let [r, g, b, _] = table.0[on * PAIR + off].to_le_bytes();
-            [r, g, b]
-        } else {
-            pixel(on as u32, off as u32)
-        };
-        px.copy_from_slice(&colour);
+        px.copy_from_slice(&table.get(on, off).unwrap_or_else(|| pixel(on as u32, off as u32)));
     }
 }
 
@@ -125,6 +151,29 @@ mod tests {
     /// A pixel that encodes its pair, so any mix-up of pixels or channels shows.
     fn code(on: u32, off: u32) -> [u8; 3] {
         [(on % 251) as u8, (off % 251) as u8, ((on * 7 + off) % 256) as u8]
+    }
+
+    #[test]
+    fn sparse_counts_paint_like_dense_ones() {
+        use crate::column::testing::Owned;
+        use crate::column::Sensor;
+        // A non-grey background, pairs past the table, and a pixel past 2^16 events.
+        let bright = |on: u32, off: u32| [(on % 200) as u8 + 40, (off % 200) as u8 + 7, ((on * 3 + off) % 256) as u8];
+        // 8.4 M keys: up to 65,625 events count sparsely.
+        let sensor = Sensor::new(2100, 2000).unwrap();
+        let mut ev: Vec<(u16, u16, i64, i8)> =
+            (0..30).map(|i| ((i * 37 % 1000) as u16, (i * 11 % 300) as u16, i as i64, (i % 3) as i8 - 1)).collect();
+        ev.extend((0..40).map(|i| (5u16, 5u16, i as i64, 1i8))); // past the table
+        ev.extend((0..65_536 + 1).map(|i| (999u16, 299u16, i as i64, 0i8)));
+        let mut counts = Counts::from_events(&Owned::new(&ev).events(), sensor).unwrap();
+        assert!(counts.nonzero_keys().is_some(), "the stream is sparse on this sensor");
+        let mut sparse = vec![0u8; 3 * sensor.pixels()];
+        paint(&counts, &mut sparse, true, bright);
+        counts.forget_sparse();
+        let mut dense = vec![0u8; 3 * sensor.pixels()];
+        paint(&counts, &mut dense, true, bright);
+        assert!(sparse == dense);
+        assert_eq!(sparse[3 * (299 * 2100 + 999)..][..3], bright(0, 65_537));
     }
 
     #[test]
