@@ -2,9 +2,10 @@
 
     python benches/bench_frames.py [--quick]
 
-(a) one frame of 2 M events on a 1280 x 720 sensor; (b) every 50 ms window of a 60 s
-346 x 260 stream at 1 M events/s (1,200 frames). Prints events/s and ratios. Not a test: the
-machines are noisy, so the figures belong in notes, not in assertions.
+(a) one frame of 2 M events on a 1280 x 720 sensor, (a') one of 10,000 events on the same
+sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames).
+Prints events/s and ratios. Not a test: the machines are noisy, so the figures belong in
+notes, not in assertions.
 """
 
 from __future__ import annotations
@@ -92,6 +93,25 @@ def single_frame(repeat):
     print(f"  {'reading the records once (NumPy max)':<34} {t_read * 1e3:9.2f} ms   {ev.nbytes / t_read / 1e9:.1f} GB/s: the floor of any pass")
 
 
+def sparse_frame(repeat):
+    """A quiet 50 ms window of a 1280 x 720 camera: few events against a large sensor, where the
+    per-frame passes over the sensor, not the events, set the cost."""
+    w, h, n = 1280, 720, 10_000
+    ev = clustered(n, w, h, 50_000, seed=2)
+    print(f"(a') one sparse frame, {n:,} events, {w} x {h}")
+    fns = {"me": lambda: frames.accumulate(ev, (w, h))}
+    if eventcv is not None:
+        s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
+        fns["ecv"] = s.redblue
+    t = interleaved(fns, 5 * repeat)
+    t_np = best(lambda: ref.accumulate(ev, w, h), repeat)
+    if eventcv is not None:
+        row("eventcv redblue", t["ecv"], n)
+        row("megaevent accumulate (vs redblue)", t["me"], n, t["ecv"])
+    row("numpy accumulate", t_np, n)
+    row("megaevent accumulate (vs numpy)", t["me"], n, t_np)
+
+
 def windowed(repeat, seconds):
     w, h, rate = 346, 260, 1_000_000
     n = int(seconds * rate)
@@ -138,6 +158,7 @@ def main():
     repeat = 3 if args.quick else 10
     print(f"threads: RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS', 'all')}, cores {os.cpu_count()}")
     single_frame(repeat)
+    sparse_frame(repeat)
     windowed(max(2, repeat // 3), 10.0 if args.quick else 60.0)
 
 
