@@ -66,7 +66,7 @@ fn filled_array<'py, T: Element + Send>(
     let array = unsafe { PyArray::<T, _>::new(py, shape, false) };
     {
         let mut rw = array.readwrite();
-        let slice = rw.as_slice_mut().expect("a new C-ordered array is contiguous");
+        let slice = rw.as_slice_mut()?;
         py.detach(|| fill(slice)).map_err(CoreError)?;
     }
     Ok(array.into_any().cast_into::<PyUntypedArray>()?)
