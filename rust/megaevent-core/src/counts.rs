@@ -212,22 +212,26 @@ impl Counts {
 
     /// Histograms of the non-zero ON and OFF counts.
     pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
-        let (mut on, mut off) = if let Some(keys) = &self.nonzero {
-            let (mut on, mut off) = (CountHist::new(), CountHist::new());
-            for &k in keys {
-                if k % 2 == 0 { &mut on } else { &mut off }.add(self.data[k as usize] as u32);
-            }
-            Some((on, off))
-        } else if parallel {
-            self.data.par_chunks(2 * 65536).map(pair_marginals).reduce_with(|(mut on, mut off), (b_on, b_off)| {
-                on.merge(&b_on);
-                off.merge(&b_off);
+        let (mut on, mut off) = match &self.nonzero {
+            Some(keys) => {
+                let (mut on, mut off) = (CountHist::new(), CountHist::new());
+                for &k in keys {
+                    if k % 2 == 0 { &mut on } else { &mut off }.add(self.data[k as usize] as u32);
+                }
                 (on, off)
-            })
-        } else {
-            Some(pair_marginals(&self.data))
-        }
-        .expect("a sensor has at least one pixel");
+            }
+            None if parallel => self
+                .data
+                .par_chunks(2 * 65536)
+                .map(pair_marginals)
+                .reduce_with(|(mut on, mut off), (b_on, b_off)| {
+                    on.merge(&b_on);
+                    off.merge(&b_off);
+                    (on, off)
+                })
+                .expect("a sensor has at least one pixel"),
+            None => pair_marginals(&self.data),
+        };
         for &(key, count) in &self.wrapped {
             let hist = if key % 2 == 0 { &mut on } else { &mut off };
             hist.remove(self.data[key] as u32);

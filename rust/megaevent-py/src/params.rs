@@ -1,5 +1,6 @@
 //! Parameter tuples that the Python layer packs once (`frames._representation`,
-//! `i2e._variant_args`), so each binding takes one argument instead of repeating a flat list.
+//! `i2e._variant_args`), so each binding takes one argument instead of repeating a flat list;
+//! and the one conversion of finished frames to NumPy that the bindings share.
 
 use crate::error::CoreError;
 use megaevent_core::i2e::Variant;

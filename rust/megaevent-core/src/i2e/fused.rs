@@ -197,6 +197,7 @@ mod tests {
     use super::*;
     use crate::percentile::{plane_threshold, CountHist};
     use crate::render::{accumulate_rgb, countmask_rgb};
+    use crate::render::{render, FrameBuf};
 
     /// The multiset of non-zero counts of a dense histogram (`dense[v]` = pixels with count `v`).
     fn multiset(dense: &[u64]) -> CountHist {
@@ -206,7 +207,6 @@ mod tests {
         }
         h
     }
-    use crate::render::{render, FrameBuf};
 
     fn image(h: usize, w: usize) -> Vec<u8> {
         // Smooth gradient plus texture, so counts vary across pixels.
