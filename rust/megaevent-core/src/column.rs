@@ -153,10 +153,10 @@ impl<'a> Column<'a> {
         (self.bytes.as_ptr().wrapping_add(self.offset), self.stride)
     }
 
-    /// How many leading records can be read as 4 bytes from the field's start without leaving
-    /// the buffer (what a 32-bit gather reads for fields of up to 4 bytes).
-    pub(crate) fn gather_safe_len(&self) -> usize {
-        match self.bytes.len().checked_sub(self.offset + 4) {
+    /// How many leading records can be read as `width` bytes from the field's start without
+    /// leaving the buffer (a 32-bit gather reads 4, a whole-record load 16).
+    pub(crate) fn safe_len(&self, width: usize) -> usize {
+        match self.bytes.len().checked_sub(self.offset + width) {
             Some(room) if self.len > 0 => self.len.min(room / self.stride + 1),
             _ => 0,
         }

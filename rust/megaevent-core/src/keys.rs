@@ -164,6 +164,53 @@ mod gather {
         pub(super) safe_len: usize,
         /// One lane per distinct record stream, for prefetching.
         streams: Vec<Lane>,
+        /// The shuffle path, when the layout allows it.
+        packed: Option<Packed>,
+    }
+
+    /// Records whose x and y are 2-byte fields and whose p has 1 or 2 bytes, all three within
+    /// 16 bytes of one record (eventcv's and tonic's dtypes): one 16-byte load per record and a
+    /// byte shuffle replace the three gathers, which bound the key loop here (1.1 ms for 2 M
+    /// events on 2 threads with gathers, 0.7 ms with loads, measured in isolation).
+    struct Packed {
+        /// The lowest of the three fields of record 0, where each record's load starts.
+        base: *const u8,
+        stride: usize,
+        /// Per 128-bit lane: x to word 0, y to word 1, p to word 2 (a 1-byte p in its high
+        /// byte, so the word keeps p's sign), zeros elsewhere.
+        shuffle: [i8; 16],
+        p_signed: bool,
+        safe_len: usize,
+    }
+
+    impl Packed {
+        fn of(events: &Events, sensor: Sensor) -> Option<Packed> {
+            // x + y * w is formed by a signed 16-bit multiply-add.
+            if sensor.width > i16::MAX as usize || sensor.height > i16::MAX as usize {
+                return None;
+            }
+            let (x, y, p) = (&events.x, &events.y, &events.p);
+            if x.dtype().size() != 2 || y.dtype().size() != 2 || p.dtype().size() > 2 {
+                return None;
+            }
+            let cols = [x, y, p];
+            let stride = x.raw().1;
+            let low = cols.iter().min_by_key(|c| c.raw().0 as usize).expect("three columns");
+            let base = low.raw().0;
+            let mut shuffle = [-1i8; 16];
+            for (word, c) in cols.iter().enumerate() {
+                let rel = (c.raw().0 as usize).wrapping_sub(base as usize);
+                if c.raw().1 != stride || rel + c.dtype().size() > 16 {
+                    return None;
+                }
+                match c.dtype().size() {
+                    1 => shuffle[2 * word + 1] = rel as i8,
+                    _ => [shuffle[2 * word], shuffle[2 * word + 1]] = [rel as i8, rel as i8 + 1],
+                }
+            }
+            let p_signed = matches!(p.dtype(), Dtype::I8 | Dtype::I16);
+            Some(Packed { base, stride, shuffle, p_signed, safe_len: low.safe_len(16).min(x.len()) })
+        }
     }
 
     impl Layout {
@@ -171,7 +218,7 @@ mod gather {
             if !std::arch::is_x86_feature_detected!("avx2") {
                 return None;
             }
-            let safe_len = [events.x, events.y, events.p].iter().map(|c| c.gather_safe_len()).min().unwrap_or(0);
+            let safe_len = [events.x, events.y, events.p].iter().map(|c| c.safe_len(4)).min().unwrap_or(0);
             let (x, y, p) = (Lane::of(&events.x)?, Lane::of(&events.y)?, Lane::of(&events.p)?);
             let mut streams: Vec<Lane> = Vec::new();
             for lane in [x, y, p] {
@@ -179,7 +226,10 @@ mod gather {
                     streams.push(lane);
                 }
             }
-            Some(Layout { x, y, p, w: sensor.width as u32, h: sensor.height as u32, safe_len, streams })
+            let packed = Packed::of(events, sensor);
+            // The packed loop reads 16 bytes a record, its tail 4 bytes a field.
+            let safe_len = packed.as_ref().map_or(safe_len, |k| k.safe_len.min(safe_len));
+            Some(Layout { x, y, p, w: sensor.width as u32, h: sensor.height as u32, safe_len, streams, packed })
         }
 
         /// Keys of events `start..start + keys.len()` (all below `safe_len`); false when one is
@@ -206,7 +256,10 @@ mod gather {
             let (one, zero) = (_mm256_set1_epi32(1), _mm256_setzero_si256());
             let mut outside = zero;
             let n8 = keys.len() / 8 * 8;
-            for k in (0..n8).step_by(8) {
+            if let Some(packed) = &self.packed {
+                outside = packed.keys(&self.streams, start, &mut keys[..n8], self.w as i16, self.h as i16);
+            }
+            for k in (0..if self.packed.is_some() { 0 } else { n8 }).step_by(8) {
                 let i = start + k;
                 for lane in &self.streams {
                     lane.prefetch(i);
@@ -231,6 +284,43 @@ mod gather {
                 *key = super::key_of(x as u64, y as u64, self.w as u64, off);
             }
             inside
+        }
+    }
+
+    impl Packed {
+        /// Keys of events `start..start + keys.len()` (a multiple of 8, below `safe_len`); the
+        /// returned vector is non-zero when one is off the sensor.
+        #[target_feature(enable = "avx2")]
+        unsafe fn keys(&self, streams: &[Lane], start: usize, keys: &mut [u32], w: i16, h: i16) -> __m256i {
+            let shuffle = _mm256_broadcastsi128_si256(_mm_loadu_si128(self.shuffle.as_ptr() as *const __m128i));
+            // Word 0 * 1 + word 1 * w = the pixel; word 2 * 1 = p, sign-extended.
+            let madd = _mm256_setr_epi16(1, w, 1, 0, 0, 0, 0, 0, 1, w, 1, 0, 0, 0, 0, 0);
+            // A coordinate above its limit (negative ones read as unsigned) survives the
+            // saturating subtraction; p and the zeroed words never do.
+            let m = -1i16;
+            let limit = _mm256_setr_epi16(w - 1, h - 1, m, m, m, m, m, m, w - 1, h - 1, m, m, m, m, m, m);
+            let (one, zero) = (_mm256_set1_epi32(1), _mm256_setzero_si256());
+            let mut outside = zero;
+            for k in (0..keys.len()).step_by(8) {
+                let i = start + k;
+                for lane in streams {
+                    lane.prefetch(i);
+                }
+                let rec = |j: usize| self.base.add((i + j) * self.stride) as *const __m128i;
+                // Lane 0 holds record j, lane 1 record j + 4, so the unpacks below keep order.
+                let mut v = [zero; 4];
+                for (j, v) in v.iter_mut().enumerate() {
+                    let words = _mm256_shuffle_epi8(_mm256_loadu2_m128i(rec(j + 4), rec(j)), shuffle);
+                    outside = _mm256_or_si256(outside, _mm256_subs_epu16(words, limit));
+                    *v = _mm256_madd_epi16(words, madd);
+                }
+                let (a, c) = (_mm256_unpacklo_epi32(v[0], v[1]), _mm256_unpacklo_epi32(v[2], v[3]));
+                let (pixel, p) = (_mm256_unpacklo_epi64(a, c), _mm256_unpackhi_epi64(a, c));
+                let off = if self.p_signed { _mm256_cmpgt_epi32(one, p) } else { _mm256_cmpeq_epi32(p, zero) };
+                let key = _mm256_sub_epi32(_mm256_slli_epi32::<1>(pixel), off);
+                _mm256_storeu_si256(keys.as_mut_ptr().add(k) as *mut __m256i, key);
+            }
+            outside
         }
     }
 
@@ -321,9 +411,15 @@ mod tests {
     #[test]
     fn negative_and_huge_coordinates_are_caught_on_every_path() {
         let sensor = Sensor::new(29, 13).unwrap();
-        for (cd, bad) in
-            [(Dtype::I8, -1i64), (Dtype::I16, -300), (Dtype::I32, -70_000), (Dtype::U16, 29), (Dtype::U32, 1 << 31), (Dtype::I64, -1)]
-        {
+        for (cd, bad) in [
+            (Dtype::I8, -1i64),
+            (Dtype::I16, -300),
+            (Dtype::I32, -70_000),
+            (Dtype::U16, 29),
+            (Dtype::U16, 40_000),
+            (Dtype::U32, 1 << 31),
+            (Dtype::I64, -1),
+        ] {
             for at in [0usize, 7, 1500, 2999] {
                 let mut ev: Vec<(i64, i64, i64)> = (0..3000).map(|i| (i % 29, i % 13, 1)).collect();
                 ev[at].0 = bad;
@@ -331,6 +427,33 @@ mod tests {
                 ev[at] = (0, bad.clamp(-100, 13), 1);
                 check_layout(cd, cd, Dtype::I8, &ev, sensor);
             }
+        }
+    }
+
+    /// eventcv's record (x, y u16, t i64, p i8: 13 bytes, p 12 bytes after x) takes the
+    /// shuffle path; a sensor too wide for its 16-bit multiply takes the gathers. Both must
+    /// give the defined keys, to the last record of the buffer.
+    #[test]
+    fn records_with_a_timestamp_inside_give_the_defined_keys() {
+        for (width, height) in [(1280usize, 720usize), (40_000, 3)] {
+            let sensor = Sensor::new(width, height).unwrap();
+            let ev: Vec<(u16, u16, i8)> = (0..2053u32)
+                .map(|i| ((i * 7919 % width as u32) as u16, (i * 31 % height as u32) as u16, [1, 0, -1][i as usize % 3]))
+                .collect();
+            let mut bytes = Vec::new();
+            for (i, e) in ev.iter().enumerate() {
+                bytes.extend_from_slice(&e.0.to_le_bytes());
+                bytes.extend_from_slice(&e.1.to_le_bytes());
+                bytes.extend_from_slice(&(i as i64).to_le_bytes());
+                bytes.push(e.2 as u8);
+            }
+            let n = ev.len();
+            let col = |offset, dtype| Column::new(&bytes, offset, 13, n, dtype).unwrap();
+            let events = Events::new(col(0, Dtype::U16), col(2, Dtype::U16), Some(col(4, Dtype::I64)), col(12, Dtype::I8)).unwrap();
+            let mut got = Vec::new();
+            for_each_keys(&events, sensor, |k| got.extend_from_slice(k)).unwrap();
+            let want: Vec<u32> = ev.iter().map(|e| 2 * (e.1 as u32 * width as u32 + e.0 as u32) + (e.2 <= 0) as u32).collect();
+            assert_eq!(got, want, "{width} x {height}");
         }
     }
 }
