@@ -87,6 +87,17 @@ def test_large_stream_parallel_path_is_bit_exact():
     np.testing.assert_array_equal(frames.accumulate(ev, (1280, 720)), ref.accumulate(ev, 1280, 720))
 
 
+@pytest.mark.parametrize("coord, time", [("u2", "i8"), ("i4", "u4")])
+def test_time_frames_split_over_pixel_blocks_match_numpy(coord, time):
+    # 333 x 301 pixels make several blocks of the parallel time-frame writers, the last one
+    # partial; the stream leaves most pixels unseen and some seen by both polarities.
+    ev = stream(np.random.default_rng(8), 333, 301, 40_000, coord=coord, time=time)
+    t_end = int(ev["t"].max()) + 1
+    np.testing.assert_allclose(frames.time_surface(ev, (333, 301), 80.0), ref.time_surface(ev, 333, 301, t_end, 80.0), atol=1e-6)
+    np.testing.assert_allclose(frames.exp_time_surface(ev, (333, 301), 2e4), ref.exp_time_surface(ev, 333, 301, t_end, 2e4), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(frames.voxel_grid(ev, (333, 301), 4), ref.voxel(ev, 333, 301, 4), rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("coord, polarity", [("i4", "bool"), ("u8", "pm1"), ("i2", "int64")])
 def test_partitioned_count_is_bit_exact_for_other_field_types(coord, polarity):
     # 300k events on a sensor whose last band is partial: the band-partitioned count, through

@@ -17,6 +17,7 @@ mod paint;
 pub mod percentile;
 pub mod render;
 pub mod rng;
+mod surfaces;
 pub mod window;
 
 pub use column::{Column, Dtype, Events, Sensor};

@@ -1,11 +1,12 @@
 //! Event frames: every representation of brief §3, rendered into caller-owned buffers so that a
 //! batch of windows writes straight into one stacked array.
 
-use crate::column::{Events, Sensor, CHUNK};
+use crate::column::{Events, Sensor};
 use crate::counts::Counts;
 use crate::error::{Error, Result};
 use crate::paint::paint;
 use crate::percentile::plane_threshold;
+use crate::surfaces::{exp_surface, latest_into, linear_surface, voxel};
 
 /// How a window of events becomes a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -149,19 +150,13 @@ pub fn render_into(
         }
         (Representation::TimeSurface { max_window_ms }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest)?;
-            linear_surface(&scratch.latest, sensor, t_end, max_window_ms, out);
+            linear_surface(&scratch.latest, sensor, t_end, max_window_ms, out, parallel);
         }
         (Representation::ExpTimeSurface { tau_us }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest)?;
-            let px = sensor.pixels();
-            for (i, pair) in scratch.latest.chunks_exact(2).enumerate() {
-                for pol in 0..2 {
-                    let t = pair[pol];
-                    out[pol * px + i] = if t == i64::MIN { 0.0 } else { (-((t_end - t) as f64) / tau_us).exp() as f32 };
-                }
-            }
+            exp_surface(&scratch.latest, sensor, t_end, tau_us, out, parallel);
         }
-        (Representation::Voxel { bins }, FrameMut::F32(out)) => voxel(events, sensor, bins, &mut scratch.sums, out)?,
+        (Representation::Voxel { bins }, FrameMut::F32(out)) => voxel(events, sensor, bins, &mut scratch.sums, out, parallel)?,
         _ => return Err(Error::invalid("output buffer type does not match the representation")),
     }
     Ok(())
@@ -260,83 +255,6 @@ fn countmask_frame(counts: &Counts, percentile: f64, out: &mut [u8], parallel: b
 /// Paper Eq. 1's pixel from the normalised counts: R = ON, B = OFF, G where any event fell.
 pub(crate) fn countmask_rgb(v_on: f32, v_off: f32, any: bool) -> [u8; 3] {
     [to_u8(v_on), if any { 255 } else { 0 }, to_u8(v_off)]
-}
-
-/// Latest timestamp per pixel and polarity (`[2 * px]` ON, `[2 * px + 1]` OFF), `i64::MIN` if none.
-fn latest_into(events: &Events, sensor: Sensor, latest: &mut Vec<i64>) -> Result<()> {
-    latest.clear();
-    latest.resize(2 * sensor.pixels(), i64::MIN);
-    let t = events.times()?;
-    let mut ts = [0i64; CHUNK];
-    events.for_each_chunk(|start, xs, ys, ps| {
-        t.fill(start, &mut ts[..xs.len()]);
-        for k in 0..xs.len() {
-            let slot = &mut latest[2 * sensor.index(start + k, xs[k], ys[k])? + (ps[k] <= 0) as usize];
-            *slot = (*slot).max(ts[k]);
-        }
-        Ok(())
-    })
-}
-
-fn linear_surface(latest: &[i64], sensor: Sensor, t_end: i64, max_window_ms: f64, out: &mut [f32]) {
-    let px = sensor.pixels();
-    let windows_us: Vec<f64> = (0..5).map(|i| max_window_ms.powf(i as f64 / 4.0) * 1000.0).collect();
-    out.fill(0.0);
-    for (i, pair) in latest.chunks_exact(2).enumerate() {
-        // OFF channels 0..5, ON channels 5..10.
-        for (block, &t) in [(0usize, &pair[1]), (5, &pair[0])] {
-            if t == i64::MIN {
-                continue;
-            }
-            let age = (t_end - t) as f64;
-            for (c, w) in windows_us.iter().enumerate() {
-                if age <= *w {
-                    out[(block + c) * px + i] = (1.0 - age / w) as f32;
-                }
-            }
-        }
-    }
-}
-
-/// Sums in float64 and rounds once, so a busy pixel's value does not drift with event order.
-fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec<f64>, out: &mut [f32]) -> Result<()> {
-    out.fill(0.0);
-    let t = events.times()?;
-    if events.is_empty() {
-        return Ok(());
-    }
-    sums.clear();
-    sums.resize(out.len(), 0.0);
-    let (mut t0, mut t1) = (i64::MAX, i64::MIN);
-    for i in 0..t.len() {
-        let v = t.get(i);
-        t0 = t0.min(v);
-        t1 = t1.max(v);
-    }
-    let span = if t1 > t0 { (t1 - t0) as f64 } else { 1.0 };
-    let scale = (bins - 1) as f64 / span;
-    let px = sensor.pixels();
-    let mut ts = [0i64; CHUNK];
-    events.for_each_chunk(|start, xs, ys, ps| {
-        t.fill(start, &mut ts[..xs.len()]);
-        for k in 0..xs.len() {
-            let idx = sensor.index(start + k, xs[k], ys[k])?;
-            let pol = if ps[k] > 0 { 1.0 } else { -1.0 };
-            let tn = (ts[k] - t0) as f64 * scale;
-            let lo = tn.floor();
-            let frac = tn - lo;
-            let lo = lo as usize;
-            sums[lo * px + idx] += pol * (1.0 - frac);
-            if lo + 1 < bins {
-                sums[(lo + 1) * px + idx] += pol * frac;
-            }
-        }
-        Ok(())
-    })?;
-    for (o, s) in out.iter_mut().zip(sums.iter()) {
-        *o = *s as f32;
-    }
-    Ok(())
 }
 
 /// Renders one window into a freshly allocated buffer (convenience for single frames).
@@ -473,8 +391,14 @@ mod tests {
 
     #[test]
     fn every_representation_overwrites_the_whole_buffer() {
-        // What `render_to`'s callers rely on when they pass memory that was never zeroed.
-        let sensor = Sensor::new(5, 3).unwrap();
+        // What `render_to`'s callers rely on when they pass memory that was never zeroed. The
+        // larger sensor splits the time frames into pixel blocks, the last one partial.
+        for (w, h) in [(5u16, 3u16), (150, 120)] {
+            overwrites_the_whole_buffer(Sensor::new(w as usize, h as usize).unwrap(), w - 1, h - 1);
+        }
+    }
+
+    fn overwrites_the_whole_buffer(sensor: Sensor, x_max: u16, y_max: u16) {
         let reps = [
             Representation::Accumulate { percentile: 99.0 },
             Representation::CountMask { percentile: 99.0 },
@@ -483,7 +407,7 @@ mod tests {
             Representation::Voxel { bins: 3 },
             Representation::ExpTimeSurface { tau_us: 5000.0 },
         ];
-        for ev in [vec![], vec![(0u16, 0u16, 10i64, 1i8), (4, 2, 20, 0), (4, 2, 30, -1), (2, 1, 40, 1)]] {
+        for ev in [vec![], vec![(0u16, 0u16, 10i64, 1i8), (x_max, y_max, 20, 0), (x_max, y_max, 30, -1), (x_max / 2, y_max / 2, 40, 1)]] {
             let owned = Owned::new(&ev);
             for rep in reps {
                 let len = rep.frame_len(sensor);
