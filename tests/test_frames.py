@@ -87,15 +87,27 @@ def test_large_stream_parallel_path_is_bit_exact():
     np.testing.assert_array_equal(frames.accumulate(ev, (1280, 720)), ref.accumulate(ev, 1280, 720))
 
 
-@pytest.mark.parametrize("coord, time", [("u2", "i8"), ("i4", "u4")])
-def test_time_frames_split_over_pixel_blocks_match_numpy(coord, time):
+@pytest.mark.parametrize("coord, time, n", [("u2", "i8", 40_000), ("i4", "u4", 40_000), ("u2", "i8", 300_000), ("i2", "i4", 300_000)])
+def test_time_frames_split_over_pixel_blocks_match_numpy(coord, time, n):
     # 333 x 301 pixels make several blocks of the parallel time-frame writers, the last one
-    # partial; the stream leaves most pixels unseen and some seen by both polarities.
-    ev = stream(np.random.default_rng(8), 333, 301, 40_000, coord=coord, time=time)
+    # partial. 40k events leave most pixels unseen; 300k events scatter band by band.
+    ev = stream(np.random.default_rng(8), 333, 301, n, coord=coord, time=time)
     t_end = int(ev["t"].max()) + 1
     np.testing.assert_allclose(frames.time_surface(ev, (333, 301), 80.0), ref.time_surface(ev, 333, 301, t_end, 80.0), atol=1e-6)
     np.testing.assert_allclose(frames.exp_time_surface(ev, (333, 301), 2e4), ref.exp_time_surface(ev, 333, 301, t_end, 2e4), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(frames.voxel_grid(ev, (333, 301), 4), ref.voxel(ev, 333, 301, 4), rtol=1e-6, atol=1e-6)
+
+
+def test_banded_time_frames_of_a_batch_equal_single_frames():
+    # Windows of over 2^18 events scatter band by band on one thread each (the batch path);
+    # each frame must equal the same window rendered on its own.
+    ev = stream(np.random.default_rng(9), 333, 301, 900_000, span=90_000)
+    for rep in ("timesurface", "exp_timesurface", "voxel"):
+        stack = frames.render_windows(ev, (333, 301), 30_000, representation=rep)
+        table = frames.windows(ev, 30_000)
+        assert len(stack) == 3 and all(e - b > 2**18 for b, e, _, _ in table)
+        for frame, (b, e, _, t1) in zip(stack, table):
+            np.testing.assert_array_equal(frame, frames.render(ev[b:e], (333, 301), rep, t_end=int(t1)))
 
 
 @pytest.mark.parametrize("coord, polarity", [("i4", "bool"), ("u8", "pm1"), ("i2", "int64")])

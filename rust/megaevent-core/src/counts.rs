@@ -4,6 +4,7 @@ use crate::column::{Events, Sensor};
 use crate::error::Result;
 use crate::keys::for_each_keys;
 use crate::percentile::{pair_marginals, CountHist};
+use crate::pool::Pool;
 use rayon::prelude::*;
 
 /// Streams at least this long on sensors larger than a band are counted band by band.
@@ -131,7 +132,7 @@ impl Counts {
         let parts = if threads > 1 { threads * 2 } else { 1 };
         let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
         let file = |w: &[usize]| -> Result<Vec<Vec<u16>>> {
-            let mut local: Vec<Vec<u16>> = (0..bands).map(|_| take_bucket()).collect();
+            let mut local: Vec<Vec<u16>> = (0..bands).map(|_| KEY_BUCKETS.take()).collect();
             let mut cursors = vec![std::ptr::null_mut(); bands];
             for_each_keys(&events.slice(w[0], w[1]), sensor, |keys| file_keys(&mut local, &mut cursors, keys))
                 .map_err(|e| offset_index(e, w[0]))?;
@@ -159,9 +160,7 @@ impl Counts {
         } else {
             self.data.chunks_mut(BAND_KEYS).enumerate().flat_map(replay).collect()
         };
-        let mut pool = BUCKET_POOL.lock().unwrap_or_else(|e| e.into_inner());
-        pool.extend(buckets.into_iter().flatten());
-        pool.truncate(MAX_POOLED);
+        KEY_BUCKETS.give(buckets.into_iter().flatten());
         Ok(wraps)
     }
 
@@ -290,16 +289,8 @@ fn bump(c: &mut u16, key: usize, wraps: &mut Vec<usize>) {
     }
 }
 
-/// Bucket buffers kept between calls: fresh pages cost a fault each (about 2 µs here), which
-/// for a few MB of keys is more than the counting itself.
-static BUCKET_POOL: std::sync::Mutex<Vec<Vec<u16>>> = std::sync::Mutex::new(Vec::new());
-const MAX_POOLED: usize = 1024;
-
-fn take_bucket() -> Vec<u16> {
-    let mut b = BUCKET_POOL.lock().unwrap_or_else(|e| e.into_inner()).pop().unwrap_or_default();
-    b.clear();
-    b
-}
+/// Filed keys, kept between calls.
+pub(crate) static KEY_BUCKETS: Pool<u16> = Pool::new();
 
 /// Re-bases the event index of an out-of-bounds error found in a slice of the stream.
 pub(crate) fn offset_index(e: crate::Error, offset: usize) -> crate::Error {

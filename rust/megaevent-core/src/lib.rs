@@ -15,6 +15,7 @@ mod keys;
 pub mod noise;
 mod paint;
 pub mod percentile;
+mod pool;
 pub mod render;
 pub mod rng;
 mod surfaces;

@@ -149,11 +149,11 @@ pub fn render_into(
             frame_from_counts(rep, &scratch.counts, out, parallel)?
         }
         (Representation::TimeSurface { max_window_ms }, FrameMut::F32(out)) => {
-            latest_into(events, sensor, &mut scratch.latest)?;
+            latest_into(events, sensor, &mut scratch.latest, parallel)?;
             linear_surface(&scratch.latest, sensor, t_end, max_window_ms, out, parallel);
         }
         (Representation::ExpTimeSurface { tau_us }, FrameMut::F32(out)) => {
-            latest_into(events, sensor, &mut scratch.latest)?;
+            latest_into(events, sensor, &mut scratch.latest, parallel)?;
             exp_surface(&scratch.latest, sensor, t_end, tau_us, out, parallel);
         }
         (Representation::Voxel { bins }, FrameMut::F32(out)) => voxel(events, sensor, bins, &mut scratch.sums, out, parallel)?,

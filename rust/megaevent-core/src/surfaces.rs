@@ -3,20 +3,39 @@
 //! frame spreads over the thread pool and no pass zeroes the output first.
 
 use crate::column::{Events, Sensor, CHUNK};
+use crate::counts::{offset_index, KEY_BUCKETS};
 use crate::error::Result;
 use crate::keys::for_each_keys;
+use crate::pool::Pool;
 use rayon::prelude::*;
 
 /// Pixels per block: a block's share of every plane is a few hundred KiB, and a 1280 x 720
 /// frame still makes dozens of blocks for the thread pool.
 const BLOCK_PIXELS: usize = 1 << 14;
 
+/// Streams at least this long on sensors larger than a band scatter their timestamps band by
+/// band: one random read-modify-write per event over a 14.7 MB plane (1280 x 720) missed the
+/// caches and took most of a dense time surface.
+const BANDED_MIN_EVENTS: usize = 1 << 18;
+
+/// Keys per band: a band's timestamps are 512 KiB, inside one core's L2, and a key inside a band
+/// fits a u16.
+const BAND_KEYS: usize = 1 << 16;
+
+/// Timestamps filed with their keys, kept between calls.
+static TIME_BUCKETS: Pool<i64> = Pool::new();
+
 /// Latest timestamp per key `2 * pixel + is_off`, `i64::MIN` where no event fell (the maximum,
-/// so the order of the events does not matter).
-pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Vec<i64>) -> Result<()> {
-    latest.clear();
-    latest.resize(2 * sensor.pixels(), i64::MIN);
+/// so the order of the events does not matter). Stops at the first event off the sensor.
+pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Vec<i64>, parallel: bool) -> Result<()> {
     let t = events.times()?;
+    let n_keys = 2 * sensor.pixels();
+    if banded(events, sensor) {
+        latest.resize(n_keys, i64::MIN);
+        return latest_banded(events, sensor, latest, parallel);
+    }
+    latest.clear();
+    latest.resize(n_keys, i64::MIN);
     let mut ts = [0i64; CHUNK];
     let mut start = 0;
     for_each_keys(events, sensor, |keys| {
@@ -29,34 +48,107 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Vec<i64>
     })
 }
 
-/// Splits `out` (`planes` planes of `px` values) into blocks of [`BLOCK_PIXELS`] pixels and calls
-/// `f(first_pixel, planes_of_the_block)` on each, over the thread pool when `parallel`.
-fn for_each_block(out: &mut [f32], px: usize, parallel: bool, f: impl Fn(usize, &mut [&mut [f32]]) + Sync) {
-    if !parallel {
-        let mut planes: Vec<&mut [f32]> = out.chunks_mut(px).collect();
-        return f(0, &mut planes);
+/// Whether a stream scatters band by band (see [`BANDED_MIN_EVENTS`]).
+fn banded(events: &Events, sensor: Sensor) -> bool {
+    events.len() >= BANDED_MIN_EVENTS && 2 * sensor.pixels() > BAND_KEYS
+}
+
+/// Pass 1 of a banded scatter: each event's in-band key and timestamp, filed in the buckets of
+/// its band of [`BAND_KEYS`] (parallel over slices of the stream), `[part][band]`. The buckets go
+/// back to their pools on drop.
+struct Filed(Vec<Vec<(Vec<u16>, Vec<i64>)>>);
+
+impl Filed {
+    fn new(events: &Events, sensor: Sensor, parallel: bool) -> Result<Filed> {
+        let n = events.len();
+        let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
+        let parts = if parallel { 2 * rayon::current_num_threads() } else { 1 };
+        let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
+        let file = |w: &[usize]| -> Result<Vec<(Vec<u16>, Vec<i64>)>> {
+            let mut local: Vec<(Vec<u16>, Vec<i64>)> = (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect();
+            let part = events.slice(w[0], w[1]);
+            let t = part.times()?;
+            let mut ts = [0i64; CHUNK];
+            let mut start = 0;
+            for_each_keys(&part, sensor, |keys| {
+                t.fill(start, &mut ts[..keys.len()]);
+                for (&key, &t) in keys.iter().zip(&ts) {
+                    let (keys, times) = &mut local[key as usize / BAND_KEYS];
+                    keys.push((key as usize % BAND_KEYS) as u16);
+                    times.push(t);
+                }
+                start += keys.len();
+            })
+            .map_err(|e| offset_index(e, w[0]))?;
+            Ok(local)
+        };
+        let parts = if parts > 1 { bounds.par_windows(2).map(file).collect::<Result<_>>()? } else { vec![file(&bounds)?] };
+        Ok(Filed(parts))
     }
-    let mut blocks: Vec<Vec<&mut [f32]>> = (0..px.div_ceil(BLOCK_PIXELS)).map(|_| Vec::new()).collect();
+
+    /// The in-band key and the timestamp of each event of `band`, in stream order.
+    fn band(&self, band: usize) -> impl Iterator<Item = (usize, i64)> + '_ {
+        self.0.iter().flat_map(move |part| part[band].0.iter().zip(&part[band].1).map(|(&k, &t)| (k as usize, t)))
+    }
+}
+
+impl Drop for Filed {
+    fn drop(&mut self) {
+        let (keys, times): (Vec<_>, Vec<_>) = std::mem::take(&mut self.0).into_iter().flatten().unzip();
+        KEY_BUCKETS.give(keys);
+        TIME_BUCKETS.give(times);
+    }
+}
+
+/// Pass 2 of the banded latest timestamps (parallel over bands): each band is reset and takes
+/// its maxima while it sits in L2. Every element of `latest` is written.
+fn latest_banded(events: &Events, sensor: Sensor, latest: &mut [i64], parallel: bool) -> Result<()> {
+    let filed = Filed::new(events, sensor, parallel)?;
+    let replay = |(band, slots): (usize, &mut [i64])| {
+        slots.fill(i64::MIN);
+        for (k, t) in filed.band(band) {
+            slots[k] = slots[k].max(t);
+        }
+    };
+    if parallel {
+        latest.par_chunks_mut(BAND_KEYS).enumerate().for_each(replay);
+    } else {
+        latest.chunks_mut(BAND_KEYS).enumerate().for_each(replay);
+    }
+    Ok(())
+}
+
+/// Splits `out` (planes of `px` values) into blocks of `block` pixels and calls
+/// `f(first_pixel, planes_of_the_block)` on each, over the thread pool when `parallel`.
+fn for_each_block(out: &mut [f32], px: usize, block: usize, parallel: bool, f: impl Fn(usize, &mut [&mut [f32]]) + Sync) {
+    let mut blocks: Vec<Vec<&mut [f32]>> = (0..px.div_ceil(block)).map(|_| Vec::new()).collect();
     for plane in out.chunks_mut(px) {
-        for (block, part) in blocks.iter_mut().zip(plane.chunks_mut(BLOCK_PIXELS)) {
-            block.push(part);
+        for (planes, part) in blocks.iter_mut().zip(plane.chunks_mut(block)) {
+            planes.push(part);
         }
     }
-    blocks.into_par_iter().enumerate().for_each(|(b, mut planes)| f(b * BLOCK_PIXELS, &mut planes));
+    let run = |(b, mut planes): (usize, Vec<&mut [f32]>)| f(b * block, &mut planes);
+    if parallel {
+        blocks.into_par_iter().enumerate().for_each(run);
+    } else {
+        blocks.into_iter().enumerate().for_each(run);
+    }
 }
 
 /// EventGeM's linear surface from the latest timestamps: OFF channels 0..5, ON channels 5..10,
-/// channel `c` of a block `max(0, 1 - age / window_c)` within its window, 0 outside or unseen.
+/// channel `c` of a block `1 - age / window_c` within its window, 0 outside or unseen.
 pub(crate) fn linear_surface(latest: &[i64], sensor: Sensor, t_end: i64, max_window_ms: f64, out: &mut [f32], parallel: bool) {
     let windows_us: Vec<f64> = (0..5).map(|i| max_window_ms.powf(i as f64 / 4.0) * 1000.0).collect();
-    for_each_block(out, sensor.pixels(), parallel, |first, planes| {
-        let pairs = latest[2 * first..].chunks_exact(2).take(planes[0].len());
-        for (k, pair) in pairs.enumerate() {
-            for (block, t) in [(0usize, pair[1]), (5, pair[0])] {
-                let age = t_end.saturating_sub(t) as f64;
-                for (c, w) in windows_us.iter().enumerate() {
-                    planes[block + c][k] = if t != i64::MIN && age <= *w { (1.0 - age / w) as f32 } else { 0.0 };
-                }
+    for_each_block(out, sensor.pixels(), BLOCK_PIXELS, parallel, |first, planes| {
+        // Ages per polarity (infinite where unseen), so each channel is one loop the compiler
+        // vectorises, instead of ten scattered stores and divisions per pixel.
+        let pairs = &latest[2 * first..][..2 * planes[0].len()];
+        let age = |t: i64| if t == i64::MIN { f64::INFINITY } else { t_end.saturating_sub(t) as f64 };
+        let ages: [Vec<f64>; 2] = [0, 1].map(|pol| pairs.chunks_exact(2).map(|pair| age(pair[pol])).collect());
+        for (c, plane) in planes.iter_mut().enumerate() {
+            let (ages, w) = if c < 5 { (&ages[1], windows_us[c]) } else { (&ages[0], windows_us[c - 5]) };
+            for (o, &a) in plane.iter_mut().zip(ages) {
+                *o = if a <= w { (1.0 - a / w) as f32 } else { 0.0 };
             }
         }
     });
@@ -64,7 +156,7 @@ pub(crate) fn linear_surface(latest: &[i64], sensor: Sensor, t_end: i64, max_win
 
 /// `exp(-age / tau)` of the latest ON (plane 0) and OFF (plane 1) event, 0 where none fell.
 pub(crate) fn exp_surface(latest: &[i64], sensor: Sensor, t_end: i64, tau_us: f64, out: &mut [f32], parallel: bool) {
-    for_each_block(out, sensor.pixels(), parallel, |first, planes| {
+    for_each_block(out, sensor.pixels(), BLOCK_PIXELS, parallel, |first, planes| {
         let pairs = latest[2 * first..].chunks_exact(2).take(planes[0].len());
         for (k, pair) in pairs.enumerate() {
             for (pol, &t) in pair.iter().enumerate() {
@@ -75,8 +167,8 @@ pub(crate) fn exp_surface(latest: &[i64], sensor: Sensor, t_end: i64, tau_us: f6
 }
 
 /// Polarity-signed counts spread bilinearly over `bins` time bins from the first to the last
-/// event. Sums in float64 and rounds once, so a busy pixel's value does not drift with event
-/// order.
+/// event. Sums in float64, in stream order, and rounds once, so a busy pixel's value does not
+/// drift with event order or with the path taken.
 pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec<f64>, out: &mut [f32], parallel: bool) -> Result<()> {
     let t = events.times()?;
     if events.is_empty() {
@@ -94,27 +186,48 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     // Differences of values in [t0, t1] are exact as u64, whatever the signs.
     let span = if t1 > t0 { t1.wrapping_sub(t0) as u64 as f64 } else { 1.0 };
     let scale = (bins - 1) as f64 / span;
+    // Adds the event of `key` at `t` to its two nearest bins, through `add(bin, value)`.
+    let spread = |key: usize, t: i64, add: &mut dyn FnMut(usize, f64)| {
+        let pol = if key % 2 == 0 { 1.0 } else { -1.0 };
+        let tn = t.wrapping_sub(t0) as u64 as f64 * scale;
+        let lo = tn.floor();
+        let frac = tn - lo;
+        let lo = lo as usize;
+        add(lo, pol * (1.0 - frac));
+        if lo + 1 < bins {
+            add(lo + 1, pol * frac);
+        }
+    };
     let px = sensor.pixels();
+    if banded(events, sensor) {
+        // Each band's sums (bins x 2^15 pixels, 1.3 MB for 5 bins) stay in L2 while its events
+        // land, instead of each event missing the caches twice over a 37 MB grid.
+        let filed = Filed::new(events, sensor, parallel)?;
+        for_each_block(out, px, BAND_KEYS / 2, parallel, |first, planes| {
+            let n = planes[0].len();
+            let mut sums = vec![0f64; bins * n];
+            for (k, t) in filed.band(first / (BAND_KEYS / 2)) {
+                spread(k, t, &mut |bin, v| sums[bin * n + k / 2] += v);
+            }
+            for (plane, sums) in planes.iter_mut().zip(sums.chunks_exact(n)) {
+                plane.iter_mut().zip(sums).for_each(|(o, &s)| *o = s as f32);
+            }
+        });
+        return Ok(());
+    }
     sums.clear();
     sums.resize(out.len(), 0.0);
     let mut start = 0;
     for_each_keys(events, sensor, |keys| {
         t.fill(start, &mut ts[..keys.len()]);
         for (&key, &t) in keys.iter().zip(&ts) {
-            let (idx, pol) = (key as usize / 2, if key % 2 == 0 { 1.0 } else { -1.0 });
-            let tn = t.wrapping_sub(t0) as u64 as f64 * scale;
-            let lo = tn.floor();
-            let frac = tn - lo;
-            let lo = lo as usize;
-            sums[lo * px + idx] += pol * (1.0 - frac);
-            if lo + 1 < bins {
-                sums[(lo + 1) * px + idx] += pol * frac;
-            }
+            let key = key as usize;
+            spread(key, t, &mut |bin, v| sums[bin * px + key / 2] += v);
         }
         start += keys.len();
     })?;
     let sums = &sums[..];
-    for_each_block(out, px, parallel, |first, planes| {
+    for_each_block(out, px, BLOCK_PIXELS, parallel, |first, planes| {
         for (bin, plane) in planes.iter_mut().enumerate() {
             let from = &sums[bin * px + first..][..plane.len()];
             plane.iter_mut().zip(from).for_each(|(o, &s)| *o = s as f32);
