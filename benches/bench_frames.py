@@ -3,7 +3,8 @@
     python benches/bench_frames.py [--quick]
 
 (a) one frame of 2 M events on a 1280 x 720 sensor, (a') one of 10,000 events on the same
-sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames).
+sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames);
+(c) the time frames (surfaces, voxel grid) of the frame of (a).
 Prints events/s and ratios. Not a test: the machines are noisy, so the figures belong in
 notes, not in assertions.
 """
@@ -151,6 +152,37 @@ def windowed(repeat, seconds):
             row("megaevent (vs eventcv batch)", t_me, n, t_ecv)
 
 
+def time_frames(repeat):
+    """The frames made from timestamps, on the stream of (a). eventcv's ``tsurf`` is the same
+    exponential surface (2, H, W); its ``voxel`` has the same shape but its own weighting."""
+    w, h, n = 1280, 720, 2_000_000
+    ev = clustered(n, w, h, 50_000)
+    t_end = int(ev["t"].max()) + 1
+    print(f"(c) time frames of the frame of (a): {n:,} events, {w} x {h}")
+    fns = {
+        "exp": lambda: frames.exp_time_surface(ev, (w, h), 5_000.0),
+        "vox": lambda: frames.voxel_grid(ev, (w, h), 5),
+        "lin": lambda: frames.time_surface(ev, (w, h), 30.0),
+    }
+    if eventcv is not None:
+        s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
+        fns.update(ecv_exp=lambda: s.tsurf(tau_us=5_000.0), ecv_vox=lambda: s.voxel(bins=5))
+    t = interleaved(fns, repeat)
+    few = max(1, repeat // 5)
+    peers = {
+        "exp": ("exponential surface", lambda: ref.exp_time_surface(ev, w, h, t_end, 5_000.0), "ecv_exp", "tsurf"),
+        "vox": ("voxel grid, 5 bins", lambda: ref.voxel(ev, w, h, 5), "ecv_vox", "voxel"),
+        "lin": ("10-channel linear surface", lambda: ref.time_surface(ev, w, h, t_end, 30.0), None, None),
+    }
+    for key, (label, numpy_fn, ecv, ecv_name) in peers.items():
+        if ecv in t:
+            row(f"eventcv {ecv_name}", t[ecv], n)
+            row(f"megaevent {label} (vs eventcv)", t[key], n, t[ecv])
+        t_np = best(numpy_fn, few)
+        row(f"numpy {label}", t_np, n)
+        row(f"megaevent {label} (vs numpy)", t[key], n, t_np)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer repeats and a 10 s stream")
@@ -160,6 +192,7 @@ def main():
     single_frame(repeat)
     sparse_frame(repeat)
     windowed(max(2, repeat // 3), 10.0 if args.quick else 60.0)
+    time_frames(repeat)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,18 @@ def test_outside_error_in_batch_names_global_event_index():
         frames.render_windows(ev, (4, 4), 20_000, keep_partial=True)
 
 
+@pytest.mark.parametrize("n", [1_000, 300_000])
+@pytest.mark.parametrize("render", [frames.time_surface, frames.exp_time_surface, frames.voxel_grid])
+def test_time_frames_name_the_event_outside_the_sensor(render, n):
+    # 300k events scatter band by band from four slices of the stream: the index must still be
+    # the event's own, not its place in a slice.
+    x = np.arange(n) % 333
+    x[n - 7] = 5000
+    ev = make_events(x, np.arange(n) % 301, np.arange(n), np.arange(n) % 2)
+    with pytest.raises(ValueError, match=rf"event {n - 7} at x=5000, y=\d+ lies outside the 333 x 301 sensor"):
+        render(ev, (333, 301))
+
+
 def test_unsorted_timestamps_are_rejected_for_windowing():
     ev = make_events([0, 0, 0], [0, 0, 0], [0, 20, 10], [1, 1, 1])
     with pytest.raises(ValueError, match=r"sorted: t\[2\] = 10 comes after t\[1\] = 20"):
