@@ -189,10 +189,10 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     // Adds the event of `key` at `t` to its two nearest bins, through `add(bin, value)`.
     let spread = |key: usize, t: i64, add: &mut dyn FnMut(usize, f64)| {
         let pol = if key % 2 == 0 { 1.0 } else { -1.0 };
+        // tn >= 0, so truncation is the floor (and needs no libm call without SSE4.1).
         let tn = t.wrapping_sub(t0) as u64 as f64 * scale;
-        let lo = tn.floor();
-        let frac = tn - lo;
-        let lo = lo as usize;
+        let lo = tn as usize;
+        let frac = tn - lo as f64;
         add(lo, pol * (1.0 - frac));
         if lo + 1 < bins {
             add(lo + 1, pol * frac);
@@ -201,16 +201,17 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     let px = sensor.pixels();
     if banded(events, sensor) {
         // Each band's sums (bins x 2^15 pixels, 1.3 MB for 5 bins) stay in L2 while its events
-        // land, instead of each event missing the caches twice over a 37 MB grid.
+        // land, instead of each event missing the caches twice over a 37 MB grid. They are
+        // pixel-major, so an event's two bins share a cache line.
         let filed = Filed::new(events, sensor, parallel)?;
         for_each_block(out, px, BAND_KEYS / 2, parallel, |first, planes| {
             let n = planes[0].len();
             let mut sums = vec![0f64; bins * n];
             for (k, t) in filed.band(first / (BAND_KEYS / 2)) {
-                spread(k, t, &mut |bin, v| sums[bin * n + k / 2] += v);
+                spread(k, t, &mut |bin, v| sums[k / 2 * bins + bin] += v);
             }
-            for (plane, sums) in planes.iter_mut().zip(sums.chunks_exact(n)) {
-                plane.iter_mut().zip(sums).for_each(|(o, &s)| *o = s as f32);
+            for (bin, plane) in planes.iter_mut().enumerate() {
+                plane.iter_mut().zip(sums[bin..].iter().step_by(bins)).for_each(|(o, &s)| *o = s as f32);
             }
         });
         return Ok(());
