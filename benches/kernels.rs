@@ -47,6 +47,18 @@ fn bench(c: &mut Criterion) {
     }
     g.finish();
 
+    let mut g = c.benchmark_group("time_frames_2M_1280x720");
+    g.throughput(Throughput::Elements(2_000_000));
+    g.sample_size(10);
+    for (name, rep) in [
+        ("timesurface", Representation::TimeSurface { max_window_ms: 30.0 }),
+        ("exp_timesurface", Representation::ExpTimeSurface { tau_us: 5_000.0 }),
+        ("voxel", Representation::Voxel { bins: 5 }),
+    ] {
+        g.bench_function(name, |b| b.iter(|| render::render(rep, &events(&hd), sensor, 50_000).unwrap()));
+    }
+    g.finish();
+
     let davis = synthetic(10_000_000, 346, 260, 10_000_000);
     let ev = events(&davis);
     let wins = megaevent_core::window::windows(&ev.t.unwrap(), WindowSpec::new(50_000)).unwrap();
