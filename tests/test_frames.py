@@ -89,13 +89,18 @@ def test_large_stream_parallel_path_is_bit_exact():
 
 @pytest.mark.parametrize("coord, time, n", [("u2", "i8", 40_000), ("i4", "u4", 40_000), ("u2", "i8", 300_000), ("i2", "i4", 300_000)])
 def test_time_frames_split_over_pixel_blocks_match_numpy(coord, time, n):
-    # 333 x 301 pixels make several blocks of the parallel time-frame writers, the last one
-    # partial. 40k events leave most pixels unseen; 300k events scatter band by band.
-    ev = stream(np.random.default_rng(8), 333, 301, n, coord=coord, time=time)
+    # 400 x 331 pixels make several blocks of the parallel time-frame writers, the last one
+    # partial, and take the exponential from tables (short, long and very long tau). 40k
+    # events leave most pixels unseen; 300k events scatter band by band.
+    w, h = 400, 331
+    ev = stream(np.random.default_rng(8), w, h, n, coord=coord, time=time)
     t_end = int(ev["t"].max()) + 1
-    np.testing.assert_allclose(frames.time_surface(ev, (333, 301), 80.0), ref.time_surface(ev, 333, 301, t_end, 80.0), atol=1e-6)
-    np.testing.assert_allclose(frames.exp_time_surface(ev, (333, 301), 2e4), ref.exp_time_surface(ev, 333, 301, t_end, 2e4), rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(frames.voxel_grid(ev, (333, 301), 4), ref.voxel(ev, 333, 301, 4), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(frames.time_surface(ev, (w, h), 80.0), ref.time_surface(ev, w, h, t_end, 80.0), atol=1e-6)
+    for tau in (30.0, 2e4, 1e9):
+        np.testing.assert_allclose(frames.exp_time_surface(ev, (w, h), tau), ref.exp_time_surface(ev, w, h, t_end, tau), rtol=1e-6, atol=1e-7)
+    late = t_end + 10**8  # ages past the tables of the shorter tau
+    np.testing.assert_allclose(frames.exp_time_surface(ev, (w, h), 2e6, t_end=late), ref.exp_time_surface(ev, w, h, late, 2e6), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(frames.voxel_grid(ev, (w, h), 4), ref.voxel(ev, w, h, 4), rtol=1e-6, atol=1e-6)
 
 
 def test_banded_time_frames_of_a_batch_equal_single_frames():

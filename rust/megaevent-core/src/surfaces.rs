@@ -156,14 +156,59 @@ pub(crate) fn linear_surface(latest: &[i64], sensor: Sensor, t_end: i64, max_win
 
 /// `exp(-age / tau)` of the latest ON (plane 0) and OFF (plane 1) event, 0 where none fell.
 pub(crate) fn exp_surface(latest: &[i64], sensor: Sensor, t_end: i64, tau_us: f64, out: &mut [f32], parallel: bool) {
+    // The tables cost 8 Ki exponentials at most: worth it on large sensors only.
+    let table = (sensor.pixels() >= EXP_TABLE_MIN_PIXELS).then(|| ExpTable::new(tau_us));
+    let decay = |age: i64| match &table {
+        Some(table) => table.get(age),
+        None => exp_decay(age, tau_us),
+    };
     for_each_block(out, sensor.pixels(), BLOCK_PIXELS, parallel, |first, planes| {
         let pairs = latest[2 * first..].chunks_exact(2).take(planes[0].len());
         for (k, pair) in pairs.enumerate() {
             for (pol, &t) in pair.iter().enumerate() {
-                planes[pol][k] = if t == i64::MIN { 0.0 } else { (-(t_end.saturating_sub(t) as f64) / tau_us).exp() as f32 };
+                planes[pol][k] = if t == i64::MIN { 0.0 } else { decay(t_end.saturating_sub(t)) };
             }
         }
     });
+}
+
+/// Sensors of at least this many pixels take the exponential from [`ExpTable`].
+const EXP_TABLE_MIN_PIXELS: usize = 1 << 17;
+
+fn exp_decay(age: i64, tau_us: f64) -> f32 {
+    (-(age as f64) / tau_us).exp() as f32
+}
+
+/// `exp(-age / tau)` for whole-microsecond ages as `hi[age >> 12] * lo[age & 4095]`. Each factor
+/// is a correctly rounded double, so the product is within a few f64 ulps of the exponential,
+/// far below the f32 it becomes (test-checked against NumPy); a libm call per seen key took a
+/// third of a dense frame. Ages past the tables (or negative) take the exponential itself.
+struct ExpTable {
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    tau_us: f64,
+}
+
+impl ExpTable {
+    const LO_BITS: u32 = 12;
+
+    fn new(tau_us: f64) -> Self {
+        let step = (1u64 << Self::LO_BITS) as f64;
+        // Past 104 tau an f32 exponential is 0 (below half the smallest subnormal).
+        let his = ((104.0 * tau_us / step).ceil() as usize + 1).min(1 << Self::LO_BITS);
+        let lo = (0..1u32 << Self::LO_BITS).map(|a| (-(a as f64) / tau_us).exp()).collect();
+        let hi = (0..his).map(|h| (-(h as f64 * step) / tau_us).exp()).collect();
+        ExpTable { lo, hi, tau_us }
+    }
+
+    #[inline]
+    fn get(&self, age: i64) -> f32 {
+        let (hi, lo) = ((age as u64) >> Self::LO_BITS, age as u64 & ((1 << Self::LO_BITS) - 1));
+        match self.hi.get(hi as usize) {
+            Some(h) if age >= 0 => (h * self.lo[lo as usize]) as f32,
+            _ => exp_decay(age, self.tau_us),
+        }
+    }
 }
 
 /// Polarity-signed counts spread bilinearly over `bins` time bins from the first to the last
