@@ -103,6 +103,26 @@ def test_time_frames_split_over_pixel_blocks_match_numpy(coord, time, n):
     np.testing.assert_allclose(frames.voxel_grid(ev, (w, h), 4), ref.voxel(ev, w, h, 4), rtol=1e-6, atol=1e-6)
 
 
+def test_sparse_and_dense_time_surfaces_in_turn_match_numpy():
+    # A quiet window resets and lists only the keys it touches; each frame must still equal
+    # NumPy whatever came before it on this thread: a dense frame, a sparse one, or one that an
+    # event off the sensor stopped half-way.
+    w, h = 400, 331
+    rng = np.random.default_rng(11)
+    quiet, busy, empty = stream(rng, w, h, 500), stream(rng, w, h, 40_000), stream(rng, w, h, 0)
+    bad = stream(rng, w, h, 900)
+    bad["x"][600] = 5000
+    for ev in (quiet, busy, stream(rng, w, h, 800), bad, quiet, empty, stream(rng, w, h, 1_500), busy, quiet):
+        if ev is bad:
+            for render in (frames.time_surface, frames.exp_time_surface):
+                with pytest.raises(ValueError, match="event 600 at x=5000"):
+                    render(ev, (w, h))
+            continue
+        t_end = int(ev["t"].max()) + 1 if len(ev) else 0
+        np.testing.assert_allclose(frames.time_surface(ev, (w, h), 80.0), ref.time_surface(ev, w, h, t_end, 80.0), atol=1e-6)
+        np.testing.assert_allclose(frames.exp_time_surface(ev, (w, h), 2e4), ref.exp_time_surface(ev, w, h, t_end, 2e4), rtol=1e-6, atol=1e-7)
+
+
 def test_banded_time_frames_of_a_batch_equal_single_frames():
     # Windows of over 2^18 events scatter band by band on one thread each (the batch path);
     # each frame must equal the same window rendered on its own.

@@ -19,7 +19,7 @@ const BAND_KEYS: usize = 2 * BAND_PIXELS;
 /// Streams with at most one event per this many keys are counted sparsely: the keys they touch
 /// are listed, so the histogram, the paint and the next count's reset visit those keys alone
 /// instead of the whole sensor (three passes over 3.7 MB at 1280 x 720).
-const SPARSE_KEYS_PER_EVENT: usize = 128;
+pub(crate) const SPARSE_KEYS_PER_EVENT: usize = 128;
 
 /// ON and OFF counts of every pixel, interleaved (`[2 * pixel]` ON, `[2 * pixel + 1]` OFF) so an
 /// event touches one cache line. Counts are kept modulo 2^16, which halves the memory every pass

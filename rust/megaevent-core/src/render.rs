@@ -6,7 +6,7 @@ use crate::counts::Counts;
 use crate::error::{Error, Result};
 use crate::paint::paint;
 use crate::percentile::plane_threshold;
-use crate::surfaces::{exp_surface, latest_into, linear_surface, voxel};
+use crate::surfaces::{exp_surface, latest_into, linear_surface, voxel, Latest};
 
 /// How a window of events becomes a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -111,13 +111,13 @@ impl Representation {
 /// Reusable per-thread memory for rendering one frame after another.
 pub struct Scratch {
     counts: Counts,
-    latest: Vec<i64>,
+    latest: Latest,
     sums: Vec<f64>,
 }
 
 impl Scratch {
     pub fn new(sensor: Sensor) -> Self {
-        Scratch { counts: Counts::zeros(sensor), latest: Vec::new(), sums: Vec::new() }
+        Scratch { counts: Counts::zeros(sensor), latest: Latest::new(), sums: Vec::new() }
     }
 }
 

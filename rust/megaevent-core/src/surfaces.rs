@@ -2,8 +2,8 @@
 //! grid. Each writes every element of its output once, plane block by plane block, so one large
 //! frame spreads over the thread pool and no pass zeroes the output first.
 
-use crate::column::{Events, Sensor, CHUNK};
-use crate::counts::{offset_index, KEY_BUCKETS};
+use crate::column::{Column, Events, Sensor, CHUNK};
+use crate::counts::{offset_index, KEY_BUCKETS, SPARSE_KEYS_PER_EVENT};
 use crate::error::Result;
 use crate::keys::for_each_keys;
 use crate::pool::Pool;
@@ -26,24 +26,61 @@ const BAND_KEYS: usize = 1 << 16;
 static TIME_BUCKETS: Pool<i64> = Pool::new();
 
 /// Latest timestamp per key `2 * pixel + is_off`, `i64::MIN` where no event fell (the maximum,
-/// so the order of the events does not matter). Stops at the first event off the sensor.
-pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Vec<i64>, parallel: bool) -> Result<()> {
+/// so the order of the events does not matter).
+pub(crate) struct Latest {
+    times: Vec<i64>,
+    /// After a sparse stream, every key whose time is set, each once; `None` after a dense one.
+    touched: Option<Vec<u32>>,
+}
+
+impl Latest {
+    pub(crate) fn new() -> Self {
+        Latest { times: Vec::new(), touched: Some(Vec::new()) }
+    }
+}
+
+/// Fills `latest` from `events`; stops at the first event off the sensor. A sparse stream (as
+/// for the counts, at most one event per 128 keys) resets and lists only the keys it touches,
+/// so the surfaces of a quiet window visit those alone instead of a 14.7 MB plane (1280 x 720).
+pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, parallel: bool) -> Result<()> {
     let t = events.times()?;
     let n_keys = 2 * sensor.pixels();
-    if banded(events, sensor) {
-        latest.resize(n_keys, i64::MIN);
-        return latest_banded(events, sensor, latest, parallel);
+    if latest.times.len() != n_keys {
+        *latest = Latest { times: vec![i64::MIN; n_keys], touched: Some(Vec::new()) };
     }
-    latest.clear();
-    latest.resize(n_keys, i64::MIN);
+    let times = &mut latest.times;
+    if events.len().saturating_mul(SPARSE_KEYS_PER_EVENT) > n_keys {
+        latest.touched = None;
+        if banded(events, sensor) {
+            return latest_banded(events, sensor, times, parallel);
+        }
+        times.fill(i64::MIN);
+        return scatter_latest(events, &t, sensor, |key, t| times[key] = times[key].max(t));
+    }
+    match latest.touched.take() {
+        Some(keys) => keys.iter().for_each(|&k| times[k as usize] = i64::MIN),
+        None => times.fill(i64::MIN),
+    }
+    let mut touched = Vec::new();
+    let scattered = scatter_latest(events, &t, sensor, |key, t| {
+        if times[key] == i64::MIN && t != i64::MIN {
+            touched.push(key as u32);
+        }
+        times[key] = times[key].max(t);
+    });
+    // Kept even when an event off the sensor stopped the scatter, so the next reset stays sparse
+    // (without it, the next call would reset the whole plane: slower, still exact).
+    latest.touched = Some(touched);
+    scattered
+}
+
+/// Calls `f(key, t)` for each event, in stream order.
+fn scatter_latest(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<()> {
     let mut ts = [0i64; CHUNK];
     let mut start = 0;
     for_each_keys(events, sensor, |keys| {
         t.fill(start, &mut ts[..keys.len()]);
-        for (&key, &t) in keys.iter().zip(&ts) {
-            let slot = &mut latest[key as usize];
-            *slot = (*slot).max(t);
-        }
+        keys.iter().zip(&ts).for_each(|(&key, &t)| f(key as usize, t));
         start += keys.len();
     })
 }
@@ -135,35 +172,70 @@ fn for_each_block(out: &mut [f32], px: usize, block: usize, parallel: bool, f: i
     }
 }
 
+/// Zeroes `out` (planes of `px` values) block by block, for the sparse surfaces.
+fn zero(out: &mut [f32], px: usize, parallel: bool) {
+    for_each_block(out, px, BLOCK_PIXELS, parallel, |_, planes| planes.iter_mut().for_each(|p| p.fill(0.0)));
+}
+
+/// A time's age at `t_end`, infinite when unseen.
+fn age_at(t_end: i64, t: i64) -> f64 {
+    if t == i64::MIN {
+        f64::INFINITY
+    } else {
+        t_end.saturating_sub(t) as f64
+    }
+}
+
 /// EventGeM's linear surface from the latest timestamps: OFF channels 0..5, ON channels 5..10,
 /// channel `c` of a block `1 - age / window_c` within its window, 0 outside or unseen.
-pub(crate) fn linear_surface(latest: &[i64], sensor: Sensor, t_end: i64, max_window_ms: f64, out: &mut [f32], parallel: bool) {
+pub(crate) fn linear_surface(latest: &Latest, sensor: Sensor, t_end: i64, max_window_ms: f64, out: &mut [f32], parallel: bool) {
     let windows_us: Vec<f64> = (0..5).map(|i| max_window_ms.powf(i as f64 / 4.0) * 1000.0).collect();
-    for_each_block(out, sensor.pixels(), BLOCK_PIXELS, parallel, |first, planes| {
+    let value = |age: f64, w: f64| if age <= w { (1.0 - age / w) as f32 } else { 0.0 };
+    let px = sensor.pixels();
+    if let Some(keys) = &latest.touched {
+        zero(out, px, parallel);
+        for &key in keys {
+            let (pixel, block) = (key as usize / 2, if key % 2 == 1 { 0 } else { 5 });
+            let age = age_at(t_end, latest.times[key as usize]);
+            for (c, &w) in windows_us.iter().enumerate() {
+                out[(block + c) * px + pixel] = value(age, w);
+            }
+        }
+        return;
+    }
+    for_each_block(out, px, BLOCK_PIXELS, parallel, |first, planes| {
         // Ages per polarity (infinite where unseen), so each channel is one loop the compiler
         // vectorises, instead of ten scattered stores and divisions per pixel.
-        let pairs = &latest[2 * first..][..2 * planes[0].len()];
-        let age = |t: i64| if t == i64::MIN { f64::INFINITY } else { t_end.saturating_sub(t) as f64 };
-        let ages: [Vec<f64>; 2] = [0, 1].map(|pol| pairs.chunks_exact(2).map(|pair| age(pair[pol])).collect());
+        let pairs = &latest.times[2 * first..][..2 * planes[0].len()];
+        let ages: [Vec<f64>; 2] = [0, 1].map(|pol| pairs.chunks_exact(2).map(|pair| age_at(t_end, pair[pol])).collect());
         for (c, plane) in planes.iter_mut().enumerate() {
             let (ages, w) = if c < 5 { (&ages[1], windows_us[c]) } else { (&ages[0], windows_us[c - 5]) };
             for (o, &a) in plane.iter_mut().zip(ages) {
-                *o = if a <= w { (1.0 - a / w) as f32 } else { 0.0 };
+                *o = value(a, w);
             }
         }
     });
 }
 
 /// `exp(-age / tau)` of the latest ON (plane 0) and OFF (plane 1) event, 0 where none fell.
-pub(crate) fn exp_surface(latest: &[i64], sensor: Sensor, t_end: i64, tau_us: f64, out: &mut [f32], parallel: bool) {
-    // The tables cost 8 Ki exponentials at most: worth it on large sensors only.
-    let table = (sensor.pixels() >= EXP_TABLE_MIN_PIXELS).then(|| ExpTable::new(tau_us));
+pub(crate) fn exp_surface(latest: &Latest, sensor: Sensor, t_end: i64, tau_us: f64, out: &mut [f32], parallel: bool) {
+    let px = sensor.pixels();
+    if let Some(keys) = &latest.touched {
+        zero(out, px, parallel);
+        for &key in keys {
+            let t = latest.times[key as usize];
+            out[(key as usize % 2) * px + key as usize / 2] = exp_decay(t_end.saturating_sub(t), tau_us);
+        }
+        return;
+    }
+    // The tables cost 8 Ki exponentials at most: worth it for dense frames of large sensors.
+    let table = (px >= EXP_TABLE_MIN_PIXELS).then(|| ExpTable::new(tau_us));
     let decay = |age: i64| match &table {
         Some(table) => table.get(age),
         None => exp_decay(age, tau_us),
     };
-    for_each_block(out, sensor.pixels(), BLOCK_PIXELS, parallel, |first, planes| {
-        let pairs = latest[2 * first..].chunks_exact(2).take(planes[0].len());
+    for_each_block(out, px, BLOCK_PIXELS, parallel, |first, planes| {
+        let pairs = latest.times[2 * first..].chunks_exact(2).take(planes[0].len());
         for (k, pair) in pairs.enumerate() {
             for (pol, &t) in pair.iter().enumerate() {
                 planes[pol][k] = if t == i64::MIN { 0.0 } else { decay(t_end.saturating_sub(t)) };
