@@ -35,29 +35,23 @@ fn events<'a>(c: &'a (Vec<u8>, Vec<u8>, Vec<u8>, Vec<u8>)) -> Events<'a> {
 fn bench(c: &mut Criterion) {
     let hd = synthetic(2_000_000, 1280, 720, 50_000);
     let sensor = Sensor::new(1280, 720).unwrap();
-    let mut g = c.benchmark_group("accumulate_2M_1280x720");
-    g.throughput(Throughput::Elements(2_000_000));
-    g.sample_size(20);
-    for (name, rep) in [
-        ("accumulate", Representation::Accumulate { percentile: 99.0 }),
-        ("countmask", Representation::CountMask { percentile: 99.0 }),
-        ("histogram", Representation::Histogram),
-    ] {
-        g.bench_function(name, |b| b.iter(|| render::render(rep, &events(&hd), sensor, 50_000).unwrap()));
+    let frames = [
+        ("accumulate_2M_1280x720", 20, "accumulate", Representation::Accumulate { percentile: 99.0 }),
+        ("accumulate_2M_1280x720", 20, "countmask", Representation::CountMask { percentile: 99.0 }),
+        ("accumulate_2M_1280x720", 20, "histogram", Representation::Histogram),
+        ("time_frames_2M_1280x720", 10, "timesurface", Representation::TimeSurface { max_window_ms: 30.0 }),
+        ("time_frames_2M_1280x720", 10, "exp_timesurface", Representation::ExpTimeSurface { tau_us: 5_000.0 }),
+        ("time_frames_2M_1280x720", 10, "voxel", Representation::Voxel { bins: 5 }),
+    ];
+    for group in ["accumulate_2M_1280x720", "time_frames_2M_1280x720"] {
+        let mut g = c.benchmark_group(group);
+        g.throughput(Throughput::Elements(2_000_000));
+        for &(_, samples, name, rep) in frames.iter().filter(|f| f.0 == group) {
+            g.sample_size(samples);
+            g.bench_function(name, |b| b.iter(|| render::render(rep, &events(&hd), sensor, 50_000).unwrap()));
+        }
+        g.finish();
     }
-    g.finish();
-
-    let mut g = c.benchmark_group("time_frames_2M_1280x720");
-    g.throughput(Throughput::Elements(2_000_000));
-    g.sample_size(10);
-    for (name, rep) in [
-        ("timesurface", Representation::TimeSurface { max_window_ms: 30.0 }),
-        ("exp_timesurface", Representation::ExpTimeSurface { tau_us: 5_000.0 }),
-        ("voxel", Representation::Voxel { bins: 5 }),
-    ] {
-        g.bench_function(name, |b| b.iter(|| render::render(rep, &events(&hd), sensor, 50_000).unwrap()));
-    }
-    g.finish();
 
     let davis = synthetic(10_000_000, 346, 260, 10_000_000);
     let ev = events(&davis);
