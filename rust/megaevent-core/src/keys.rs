@@ -170,8 +170,8 @@ mod gather {
 
     /// Records whose x and y are 2-byte fields and whose p has 1 or 2 bytes, all three within
     /// 16 bytes of one record (eventcv's and tonic's dtypes): one 16-byte load per record and a
-    /// byte shuffle replace the three gathers, which bound the key loop here (1.1 ms for 2 M
-    /// events on 2 threads with gathers, 0.7 ms with loads, measured in isolation).
+    /// byte shuffle replace the three gathers, which bound the key loop here (a 2 M-event frame
+    /// rendered 1.04 to 1.10 times as fast, in-process A/B).
     struct Packed {
         /// The lowest of the three fields of record 0, where each record's load starts.
         base: *const u8,

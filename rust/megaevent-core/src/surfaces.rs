@@ -1,6 +1,7 @@
 //! The frames made from timestamps: the linear and the exponential time surface and the voxel
-//! grid. Each writes every element of its output once, plane block by plane block, so one large
-//! frame spreads over the thread pool and no pass zeroes the output first.
+//! grid. A dense frame writes every element of its output once, block of pixels by block, so one
+//! large frame spreads over the thread pool; a sparse surface zeroes its output and writes only
+//! the pixels its events touched.
 
 use crate::column::{Column, Events, Sensor, CHUNK};
 use crate::counts::{offset_index, KEY_BUCKETS, SPARSE_KEYS_PER_EVENT};
