@@ -1,4 +1,5 @@
-"""Where eventcv is installed, accumulate and countmask equal its redblue and countmask byte for byte."""
+"""Where eventcv is installed, accumulate, countmask and the exponential time surface equal its
+redblue, countmask and tsurf byte for byte."""
 
 from __future__ import annotations
 
@@ -36,3 +37,15 @@ def test_hd_frame_equals_eventcv_redblue():
     t, p = np.arange(n), rng.integers(0, 2, n)
     want = ecv_stream(x, y, t, p, w, h).redblue().numpy().transpose(1, 2, 0)
     np.testing.assert_array_equal(frames.accumulate(make_events(x, y, t, p), (w, h)), want)
+
+
+@pytest.mark.parametrize("w, h, n, tau_us", [(40, 30, 5_000, 5_000.0), (1280, 720, 10_000, 2_000.0), (1280, 720, 2_000_000, 5_000.0)])
+def test_exp_time_surface_equals_eventcv_tsurf(w, h, n, tau_us):
+    # eventcv measures ages from the last event; ours default to the half-open window's end
+    # (last + 1), so t_end is passed. Small, sparse HD and dense HD frames (banded, tabled exp).
+    rng = np.random.default_rng(n)
+    x, y = rng.integers(0, w, n), rng.integers(0, h, n)
+    t, p = np.sort(rng.integers(0, 50_000, n)), rng.integers(0, 2, n)
+    want = ecv_stream(x, y, t, p, w, h).tsurf(tau_us=tau_us).numpy()
+    got = frames.exp_time_surface(make_events(x, y, t, p), (w, h), tau_us, t_end=int(t.max()))
+    np.testing.assert_array_equal(got, want)
