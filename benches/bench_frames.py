@@ -4,7 +4,7 @@
 
 (a) one frame of 2 M events on a 1280 x 720 sensor, (a') one of 10,000 events on the same
 sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames);
-(c) the time frames (surfaces, voxel grid) of the frame of (a), (c') the surfaces of that of (a').
+(c) the time frames (surfaces, voxel grid) of the frame of (a), (c') those of the frame of (a').
 Prints events/s and ratios. Not a test: the machines are noisy, so the figures belong in
 notes, not in assertions.
 """
@@ -152,13 +152,14 @@ def windowed(repeat, seconds):
             row("megaevent (vs eventcv batch)", t_me, n, t_ecv)
 
 
-def time_frames(repeat):
-    """The frames made from timestamps, on the stream of (a). eventcv's ``tsurf`` is the same
-    exponential surface (2, H, W); its ``voxel`` has the same shape but its own weighting."""
-    w, h, n = 1280, 720, 2_000_000
-    ev = clustered(n, w, h, 50_000)
+def time_frames(repeat, n=2_000_000, seed=0, label="(c) time frames of the frame of (a)"):
+    """The frames made from timestamps. eventcv's ``tsurf`` is the same exponential surface
+    (2, H, W); its ``voxel`` has the same shape but its own weighting, so only its speed compares.
+    The 10-channel surface has no eventcv peer; the fresh zeroed output is its floor."""
+    w, h = 1280, 720
+    ev = clustered(n, w, h, 50_000, seed=seed)
     t_end = int(ev["t"].max()) + 1
-    print(f"(c) time frames of the frame of (a): {n:,} events, {w} x {h}")
+    print(f"{label}: {n:,} events, {w} x {h}")
     fns = {
         "exp": lambda: frames.exp_time_surface(ev, (w, h), 5_000.0),
         "vox": lambda: frames.voxel_grid(ev, (w, h), 5),
@@ -174,37 +175,14 @@ def time_frames(repeat):
         "vox": ("voxel grid, 5 bins", lambda: ref.voxel(ev, w, h, 5), "ecv_vox", "voxel"),
         "lin": ("10-channel linear surface", lambda: ref.time_surface(ev, w, h, t_end, 30.0), None, None),
     }
-    for key, (label, numpy_fn, ecv, ecv_name) in peers.items():
+    for key, (name, numpy_fn, ecv, ecv_name) in peers.items():
         if ecv in t:
             row(f"eventcv {ecv_name}", t[ecv], n)
-            row(f"megaevent {label} (vs eventcv)", t[key], n, t[ecv])
+            row(f"megaevent {name} (vs eventcv)", t[key], n, t[ecv])
         t_np = best(numpy_fn, few)
-        row(f"numpy {label}", t_np, n)
-        row(f"megaevent {label} (vs numpy)", t[key], n, t_np)
-
-
-def sparse_time_frames(repeat):
-    """The surfaces of the quiet window of (a'), where the passes over the sensor set the cost."""
-    w, h, n = 1280, 720, 10_000
-    ev = clustered(n, w, h, 50_000, seed=2)
-    t_end = int(ev["t"].max()) + 1
-    print(f"(c') time surfaces of the sparse frame of (a'): {n:,} events, {w} x {h}")
-    fns = {"exp": lambda: frames.exp_time_surface(ev, (w, h), 5_000.0), "lin": lambda: frames.time_surface(ev, (w, h), 30.0)}
-    if eventcv is not None:
-        s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
-        fns["ecv_exp"] = lambda: s.tsurf(tau_us=5_000.0)
-    t = interleaved(fns, 3 * repeat)
-    if eventcv is not None:
-        row("eventcv tsurf", t["ecv_exp"], n)
-        row("megaevent exponential surface (vs eventcv)", t["exp"], n, t["ecv_exp"])
-    t_np = best(lambda: ref.exp_time_surface(ev, w, h, t_end, 5_000.0), repeat)
-    row("numpy exponential surface", t_np, n)
-    row("megaevent exponential surface (vs numpy)", t["exp"], n, t_np)
-    t_np = best(lambda: ref.time_surface(ev, w, h, t_end, 30.0), repeat)
-    row("numpy 10-channel linear surface", t_np, n)
-    row("megaevent 10-channel linear surface (vs numpy)", t["lin"], n, t_np)
-    t_out = best(lambda: np.empty((10, h, w), np.float32).fill(0.0), repeat)
-    row("fresh zeroed (10, H, W) float32 output", t_out, n)
+        row(f"numpy {name}", t_np, n)
+        row(f"megaevent {name} (vs numpy)", t[key], n, t_np)
+    row("fresh zeroed (10, H, W) float32 output", best(lambda: np.empty((10, h, w), np.float32).fill(0.0), repeat), n)
 
 
 def main():
@@ -217,7 +195,7 @@ def main():
     sparse_frame(repeat)
     windowed(max(2, repeat // 3), 10.0 if args.quick else 60.0)
     time_frames(repeat)
-    sparse_time_frames(repeat)
+    time_frames(3 * repeat, 10_000, seed=2, label="(c') time frames of the sparse frame of (a')")
 
 
 if __name__ == "__main__":

@@ -121,6 +121,19 @@ def test_sparse_and_dense_time_surfaces_in_turn_match_numpy():
         t_end = int(ev["t"].max()) + 1 if len(ev) else 0
         np.testing.assert_allclose(frames.time_surface(ev, (w, h), 80.0), ref.time_surface(ev, w, h, t_end, 80.0), atol=1e-6)
         np.testing.assert_allclose(frames.exp_time_surface(ev, (w, h), 2e4), ref.exp_time_surface(ev, w, h, t_end, 2e4), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(frames.voxel_grid(ev, (w, h), 5), ref.voxel(ev, w, h, 5), rtol=1e-6, atol=1e-6)
+
+
+def test_sparse_voxel_grid_equals_the_dense_sum_bit_for_bit():
+    # Many events on few pixels of a large sensor: the sparse path sums each pixel's events in
+    # stream order, as the dense path does, so the two agree to the bit, not just to NumPy.
+    rng = np.random.default_rng(12)
+    ev = stream(rng, 7, 5, 3_000)
+    big = (2000, 1000)  # 3,000 events on 4 M keys: sparse
+    dense = frames.voxel_grid(ev, (7, 5), 6)
+    sparse = frames.voxel_grid(ev, big, 6)
+    np.testing.assert_array_equal(sparse[:, :5, :7], dense)
+    assert not sparse[:, 5:, :].any() and not sparse[:, :, 7:].any()
 
 
 def test_banded_time_frames_of_a_batch_equal_single_frames():

@@ -317,6 +317,30 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
         }
     };
     let px = sensor.pixels();
+    if events.len().saturating_mul(SPARSE_KEYS_PER_EVENT) <= 2 * px {
+        // A quiet window: its events sorted by pixel (stably, so each pixel still sums in stream
+        // order), summed pixel by pixel, instead of zeroing and converting a whole f64 grid.
+        let mut hits = Vec::with_capacity(events.len());
+        let mut start = 0;
+        for_each_keys(events, sensor, |keys| {
+            t.fill(start, &mut ts[..keys.len()]);
+            hits.extend(keys.iter().zip(&ts).map(|(&key, &t)| (key as usize, t)));
+            start += keys.len();
+        })?;
+        hits.sort_by_key(|&(key, _)| key / 2);
+        zero(out, px, parallel);
+        let mut bin_sums = vec![0f64; bins];
+        for run in hits.chunk_by(|a, b| a.0 / 2 == b.0 / 2) {
+            bin_sums.fill(0.0);
+            for &(key, t) in run {
+                spread(key, t, &mut |bin, v| bin_sums[bin] += v);
+            }
+            for (bin, &sum) in bin_sums.iter().enumerate() {
+                out[bin * px + run[0].0 / 2] = sum as f32;
+            }
+        }
+        return Ok(());
+    }
     if banded(events, sensor) {
         // Each band's sums (bins x 2^15 pixels, 1.3 MB for 5 bins) stay in L2 while its events
         // land, instead of each event missing the caches twice over a 37 MB grid. They are
