@@ -19,7 +19,32 @@ const BAND_KEYS: usize = 2 * BAND_PIXELS;
 /// Streams with at most one event per this many keys are counted sparsely: the keys they touch
 /// are listed, so the histogram, the paint and the next count's reset visit those keys alone
 /// instead of the whole sensor (three passes over 3.7 MB at 1280 x 720).
-pub(crate) const SPARSE_KEYS_PER_EVENT: usize = 128;
+const SPARSE_KEYS_PER_EVENT: usize = 128;
+
+/// Whether `events` events on `keys` keys make a sparse stream (see [`SPARSE_KEYS_PER_EVENT`]).
+pub(crate) fn is_sparse(events: usize, keys: usize) -> bool {
+    events.saturating_mul(SPARSE_KEYS_PER_EVENT) <= keys
+}
+
+/// Resets a plane to `empty`: only the `listed` keys after a sparse stream, else all of it.
+pub(crate) fn reset_keys<T: Copy>(plane: &mut [T], listed: Option<&[u32]>, empty: T) {
+    match listed {
+        Some(keys) => keys.iter().for_each(|&k| plane[k as usize] = empty),
+        None => plane.fill(empty),
+    }
+}
+
+/// Pass 1 of a banded scatter: `file(begin, end)` on each of `parts` slices of a stream of `n`
+/// events, over the thread pool when there are several; an error names the event's own index.
+pub(crate) fn over_slices<T: Send>(n: usize, parts: usize, file: impl Fn(usize, usize) -> Result<T> + Sync) -> Result<Vec<T>> {
+    let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
+    let file = |w: &[usize]| file(w[0], w[1]).map_err(|e| offset_index(e, w[0]));
+    if parts > 1 {
+        bounds.par_windows(2).map(file).collect()
+    } else {
+        Ok(vec![file(&bounds)?])
+    }
+}
 
 /// ON and OFF counts of every pixel, interleaved (`[2 * pixel]` ON, `[2 * pixel + 1]` OFF) so an
 /// event touches one cache line. Counts are kept modulo 2^16, which halves the memory every pass
@@ -62,7 +87,7 @@ impl Counts {
     /// `parallel` lets one long stream use the thread pool (batches leave it off and
     /// parallelise over frames).
     pub fn count(&mut self, events: &Events, parallel: bool) -> Result<()> {
-        if events.len().saturating_mul(SPARSE_KEYS_PER_EVENT) <= self.data.len() {
+        if is_sparse(events.len(), self.data.len()) {
             let wraps = self.count_sparse(events);
             self.set_wrapped(wraps?);
             return Ok(());
@@ -83,10 +108,7 @@ impl Counts {
     /// early at an event off the sensor, so the next count still starts from zeros.
     fn count_sparse(&mut self, events: &Events) -> Result<Vec<usize>> {
         let (data, sensor) = (&mut self.data, self.sensor);
-        match &self.nonzero {
-            Some(keys) => keys.iter().for_each(|&k| data[k as usize] = 0),
-            None => data.fill(0),
-        }
+        reset_keys(data, self.nonzero.as_deref(), 0);
         let nonzero = self.nonzero.get_or_insert_with(Vec::new);
         nonzero.clear();
         let mut wraps = Vec::new();
@@ -130,16 +152,12 @@ impl Counts {
         let n = events.len();
         let bands = self.data.len().div_ceil(BAND_KEYS);
         let parts = if threads > 1 { threads * 2 } else { 1 };
-        let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
-        let file = |w: &[usize]| -> Result<Vec<Vec<u16>>> {
+        let buckets: Vec<Vec<Vec<u16>>> = over_slices(n, parts, |begin, end| {
             let mut local: Vec<Vec<u16>> = (0..bands).map(|_| KEY_BUCKETS.take()).collect();
             let mut cursors = vec![std::ptr::null_mut(); bands];
-            for_each_keys(&events.slice(w[0], w[1]), sensor, |keys| file_keys(&mut local, &mut cursors, keys))
-                .map_err(|e| offset_index(e, w[0]))?;
+            for_each_keys(&events.slice(begin, end), sensor, |keys| file_keys(&mut local, &mut cursors, keys))?;
             Ok(local)
-        };
-        let buckets: Vec<Vec<Vec<u16>>> =
-            if parts > 1 { bounds.par_windows(2).map(file).collect::<Result<_>>()? } else { vec![file(&bounds)?] };
+        })?;
         let replay = |(band, plane): (usize, &mut [u16])| -> Vec<usize> {
             plane.fill(0);
             let mut wraps = Vec::new();

@@ -4,7 +4,7 @@
 //! the pixels its events touched.
 
 use crate::column::{Column, Events, Sensor, CHUNK};
-use crate::counts::{offset_index, KEY_BUCKETS, SPARSE_KEYS_PER_EVENT};
+use crate::counts::{is_sparse, over_slices, reset_keys, KEY_BUCKETS};
 use crate::error::Result;
 use crate::keys::for_each_keys;
 use crate::pool::Pool;
@@ -50,20 +50,17 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
         *latest = Latest { times: vec![i64::MIN; n_keys], touched: Some(Vec::new()) };
     }
     let times = &mut latest.times;
-    if events.len().saturating_mul(SPARSE_KEYS_PER_EVENT) > n_keys {
+    if !is_sparse(events.len(), n_keys) {
         latest.touched = None;
         if banded(events, sensor) {
             return latest_banded(events, sensor, times, parallel);
         }
         times.fill(i64::MIN);
-        return scatter_latest(events, &t, sensor, |key, t| times[key] = times[key].max(t));
+        return for_each_timed_key(events, &t, sensor, |key, t| times[key] = times[key].max(t));
     }
-    match latest.touched.take() {
-        Some(keys) => keys.iter().for_each(|&k| times[k as usize] = i64::MIN),
-        None => times.fill(i64::MIN),
-    }
+    reset_keys(times, latest.touched.take().as_deref(), i64::MIN);
     let mut touched = Vec::new();
-    let scattered = scatter_latest(events, &t, sensor, |key, t| {
+    let scattered = for_each_timed_key(events, &t, sensor, |key, t| {
         if times[key] == i64::MIN && t != i64::MIN {
             touched.push(key as u32);
         }
@@ -75,8 +72,8 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
     scattered
 }
 
-/// Calls `f(key, t)` for each event, in stream order.
-fn scatter_latest(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<()> {
+/// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order.
+fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<()> {
     let mut ts = [0i64; CHUNK];
     let mut start = 0;
     for_each_keys(events, sensor, |keys| {
@@ -98,29 +95,18 @@ struct Filed(Vec<Vec<(Vec<u16>, Vec<i64>)>>);
 
 impl Filed {
     fn new(events: &Events, sensor: Sensor, parallel: bool) -> Result<Filed> {
-        let n = events.len();
         let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
         let parts = if parallel { 2 * rayon::current_num_threads() } else { 1 };
-        let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
-        let file = |w: &[usize]| -> Result<Vec<(Vec<u16>, Vec<i64>)>> {
+        let parts = over_slices(events.len(), parts, |begin, end| {
             let mut local: Vec<(Vec<u16>, Vec<i64>)> = (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect();
-            let part = events.slice(w[0], w[1]);
-            let t = part.times()?;
-            let mut ts = [0i64; CHUNK];
-            let mut start = 0;
-            for_each_keys(&part, sensor, |keys| {
-                t.fill(start, &mut ts[..keys.len()]);
-                for (&key, &t) in keys.iter().zip(&ts) {
-                    let (keys, times) = &mut local[key as usize / BAND_KEYS];
-                    keys.push((key as usize % BAND_KEYS) as u16);
-                    times.push(t);
-                }
-                start += keys.len();
-            })
-            .map_err(|e| offset_index(e, w[0]))?;
+            let part = events.slice(begin, end);
+            for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
+                let (keys, times) = &mut local[key / BAND_KEYS];
+                keys.push((key % BAND_KEYS) as u16);
+                times.push(t);
+            })?;
             Ok(local)
-        };
-        let parts = if parts > 1 { bounds.par_windows(2).map(file).collect::<Result<_>>()? } else { vec![file(&bounds)?] };
+        })?;
         Ok(Filed(parts))
     }
 
@@ -304,36 +290,32 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     // Differences of values in [t0, t1] are exact as u64, whatever the signs.
     let span = if t1 > t0 { t1.wrapping_sub(t0) as u64 as f64 } else { 1.0 };
     let scale = (bins - 1) as f64 / span;
-    // Adds the event of `key` at `t` to its two nearest bins, through `add(bin, value)`.
-    let spread = |key: usize, t: i64, add: &mut dyn FnMut(usize, f64)| {
+    // Adds the event of `key` at `t` to its two nearest bins of `sums`, where bin `b` of the
+    // event's pixel sits at `base + b * stride`.
+    let add = |sums: &mut [f64], key: usize, t: i64, base: usize, stride: usize| {
         let pol = if key % 2 == 0 { 1.0 } else { -1.0 };
         // tn >= 0, so truncation is the floor (and needs no libm call without SSE4.1).
         let tn = t.wrapping_sub(t0) as u64 as f64 * scale;
         let lo = tn as usize;
         let frac = tn - lo as f64;
-        add(lo, pol * (1.0 - frac));
+        sums[base + lo * stride] += pol * (1.0 - frac);
         if lo + 1 < bins {
-            add(lo + 1, pol * frac);
+            sums[base + (lo + 1) * stride] += pol * frac;
         }
     };
     let px = sensor.pixels();
-    if events.len().saturating_mul(SPARSE_KEYS_PER_EVENT) <= 2 * px {
+    if is_sparse(events.len(), 2 * px) {
         // A quiet window: its events sorted by pixel (stably, so each pixel still sums in stream
         // order), summed pixel by pixel, instead of zeroing and converting a whole f64 grid.
         let mut hits = Vec::with_capacity(events.len());
-        let mut start = 0;
-        for_each_keys(events, sensor, |keys| {
-            t.fill(start, &mut ts[..keys.len()]);
-            hits.extend(keys.iter().zip(&ts).map(|(&key, &t)| (key as usize, t)));
-            start += keys.len();
-        })?;
+        for_each_timed_key(events, &t, sensor, |key, t| hits.push((key, t)))?;
         hits.sort_by_key(|&(key, _)| key / 2);
         zero(out, px, parallel);
         let mut bin_sums = vec![0f64; bins];
         for run in hits.chunk_by(|a, b| a.0 / 2 == b.0 / 2) {
             bin_sums.fill(0.0);
             for &(key, t) in run {
-                spread(key, t, &mut |bin, v| bin_sums[bin] += v);
+                add(&mut bin_sums, key, t, 0, 1);
             }
             for (bin, &sum) in bin_sums.iter().enumerate() {
                 out[bin * px + run[0].0 / 2] = sum as f32;
@@ -350,7 +332,7 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
             let n = planes[0].len();
             let mut sums = vec![0f64; bins * n];
             for (k, t) in filed.band(first / (BAND_KEYS / 2)) {
-                spread(k, t, &mut |bin, v| sums[k / 2 * bins + bin] += v);
+                add(&mut sums, k, t, k / 2 * bins, 1);
             }
             for (bin, plane) in planes.iter_mut().enumerate() {
                 plane.iter_mut().zip(sums[bin..].iter().step_by(bins)).for_each(|(o, &s)| *o = s as f32);
@@ -360,15 +342,7 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     }
     sums.clear();
     sums.resize(out.len(), 0.0);
-    let mut start = 0;
-    for_each_keys(events, sensor, |keys| {
-        t.fill(start, &mut ts[..keys.len()]);
-        for (&key, &t) in keys.iter().zip(&ts) {
-            let key = key as usize;
-            spread(key, t, &mut |bin, v| sums[bin * px + key / 2] += v);
-        }
-        start += keys.len();
-    })?;
+    for_each_timed_key(events, &t, sensor, |key, t| add(sums, key, t, key / 2, px))?;
     let sums = &sums[..];
     for_each_block(out, px, BLOCK_PIXELS, parallel, |first, planes| {
         for (bin, plane) in planes.iter_mut().enumerate() {
