@@ -86,7 +86,7 @@ impl<'a> Column<'a> {
 
     /// A densely packed column of native values (e.g. a plain `Vec<u16>` turned into bytes).
     pub fn dense(bytes: &'a [u8], dtype: Dtype) -> Result<Self> {
-        if bytes.len() % dtype.size() != 0 {
+        if !bytes.len().is_multiple_of(dtype.size()) {
             return Err(Error::Length(format!("{} bytes is not a whole number of {dtype:?}", bytes.len())));
         }
         Column::new(bytes, 0, dtype.size(), bytes.len() / dtype.size(), dtype)

@@ -181,6 +181,47 @@ mod gather {
         shuffle: [i8; 16],
         p_signed: bool,
         safe_len: usize,
+        /// The AVX-512 path, when the CPU has it and 8 records fit in 128 bytes.
+        window: Option<Window>,
+    }
+
+    /// Eight records read as two 64-byte loads and one two-source byte permute (AVX-512 VBMI)
+    /// that moves their x, y and p to words, instead of eight 16-byte loads, four inserts and
+    /// four shuffles: the key loop issues a quarter of the instructions.
+    struct Window {
+        /// Output byte b takes byte `index[b]` of the 128 loaded; bytes outside `keep` are zero.
+        index: [u8; 64],
+        keep: u64,
+        /// Events below this read 128 bytes from their record's start within the buffer.
+        safe_len: usize,
+    }
+
+    impl Window {
+        /// Words 2r and 2r + 1 of the permuted block are x and y of record r, word 16 + 2r
+        /// its p (a 1-byte p in the high byte, as in `Packed::shuffle`), for r in 0..8.
+        fn of(shuffle: &[i8; 16], stride: usize, low: &Column) -> Option<Window> {
+            let end = shuffle.iter().map(|&b| b as i64 + 1).max().unwrap_or(0) as usize;
+            if 7 * stride + end > 128
+                || !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") && is_x86_feature_detected!("avx512vbmi"))
+            {
+                return None;
+            }
+            let (mut index, mut keep) = ([0u8; 64], 0u64);
+            for r in 0..8 {
+                let put = |out: usize, word: usize, index: &mut [u8; 64], keep: &mut u64| {
+                    for b in 0..2 {
+                        if let Ok(from) = u8::try_from(shuffle[2 * word + b]) {
+                            index[out + b] = (r * stride) as u8 + from;
+                            *keep |= 1 << (out + b);
+                        }
+                    }
+                };
+                put(4 * r, 0, &mut index, &mut keep);
+                put(4 * r + 2, 1, &mut index, &mut keep);
+                put(32 + 4 * r, 2, &mut index, &mut keep);
+            }
+            Some(Window { index, keep, safe_len: low.safe_len(128) })
+        }
     }
 
     impl Packed {
@@ -209,7 +250,9 @@ mod gather {
                 }
             }
             let p_signed = matches!(p.dtype(), Dtype::I8 | Dtype::I16);
-            Some(Packed { base, stride, shuffle, p_signed, safe_len: low.safe_len(16).min(x.len()) })
+            let window = Window::of(&shuffle, stride, low);
+            let safe_len = window.as_ref().map_or(low.safe_len(16), |win| win.safe_len).min(x.len());
+            Some(Packed { base, stride, shuffle, p_signed, safe_len, window })
         }
     }
 
@@ -292,6 +335,9 @@ mod gather {
         /// returned vector is non-zero when one is off the sensor.
         #[target_feature(enable = "avx2")]
         unsafe fn keys(&self, streams: &[Lane], start: usize, keys: &mut [u32], w: i16, h: i16) -> __m256i {
+            if let Some(window) = &self.window {
+                return self.keys_avx512(window, streams, start, keys, w, h);
+            }
             let shuffle = _mm256_broadcastsi128_si256(_mm_loadu_si128(self.shuffle.as_ptr() as *const __m128i));
             // Word 0 * 1 + word 1 * w = the pixel; word 2 * 1 = p, sign-extended.
             let madd = _mm256_setr_epi16(1, w, 1, 0, 0, 0, 0, 0, 1, w, 1, 0, 0, 0, 0, 0);
@@ -321,6 +367,36 @@ mod gather {
                 _mm256_storeu_si256(keys.as_mut_ptr().add(k) as *mut __m256i, key);
             }
             outside
+        }
+    }
+
+    impl Packed {
+        /// [`Packed::keys`] eight records per permute ([`Window`]).
+        #[target_feature(enable = "avx2,avx512f,avx512bw,avx512vbmi")]
+        unsafe fn keys_avx512(&self, window: &Window, streams: &[Lane], start: usize, keys: &mut [u32], w: i16, h: i16) -> __m256i {
+            let index = _mm512_loadu_si512(window.index.as_ptr() as *const __m512i);
+            // Words 0..16 pair (x, y) into the pixel, words 16..32 pair (p, 0) into p.
+            let pair = |a: i16, b: i16| _mm512_set1_epi32(((b as u16 as i32) << 16) | a as u16 as i32);
+            let madd = _mm512_mask_blend_epi32(0xff00, pair(1, w), pair(1, 0));
+            let limit = _mm512_mask_blend_epi32(0xff00, pair(w - 1, h - 1), _mm512_set1_epi32(-1));
+            let (one, zero) = (_mm256_set1_epi32(1), _mm256_setzero_si256());
+            let mut outside = _mm512_setzero_si512();
+            for k in (0..keys.len()).step_by(8) {
+                let i = start + k;
+                for lane in streams {
+                    lane.prefetch(i);
+                }
+                let at = self.base.add(i * self.stride);
+                let (lo, hi) = (_mm512_loadu_si512(at as *const __m512i), _mm512_loadu_si512(at.add(64) as *const __m512i));
+                let words = _mm512_maskz_permutex2var_epi8(window.keep, lo, index, hi);
+                outside = _mm512_or_si512(outside, _mm512_subs_epu16(words, limit));
+                let v = _mm512_madd_epi16(words, madd);
+                let (pixel, p) = (_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
+                let off = if self.p_signed { _mm256_cmpgt_epi32(one, p) } else { _mm256_cmpeq_epi32(p, zero) };
+                let key = _mm256_sub_epi32(_mm256_slli_epi32::<1>(pixel), off);
+                _mm256_storeu_si256(keys.as_mut_ptr().add(k) as *mut __m256i, key);
+            }
+            _mm256_or_si256(_mm512_castsi512_si256(outside), _mm512_extracti64x4_epi64::<1>(outside))
         }
     }
 
@@ -431,11 +507,12 @@ mod tests {
     }
 
     /// eventcv's record (x, y u16, t i64, p i8: 13 bytes, p 12 bytes after x) takes the
-    /// shuffle path; a sensor too wide for its 16-bit multiply takes the gathers. Both must
-    /// give the defined keys, to the last record of the buffer.
+    /// permute path where the CPU has AVX-512 VBMI (eight records in 128 bytes), the same
+    /// record padded to 24 bytes the shuffle path, and a sensor too wide for their 16-bit
+    /// multiply the gathers. All must give the defined keys, to the last record of the buffer.
     #[test]
     fn records_with_a_timestamp_inside_give_the_defined_keys() {
-        for (width, height) in [(1280usize, 720usize), (40_000, 3)] {
+        for (width, height, stride) in [(1280usize, 720usize, 13usize), (1280, 720, 24), (40_000, 3, 13)] {
             let sensor = Sensor::new(width, height).unwrap();
             let ev: Vec<(u16, u16, i8)> = (0..2053u32)
                 .map(|i| ((i * 7919 % width as u32) as u16, (i * 31 % height as u32) as u16, [1, 0, -1][i as usize % 3]))
@@ -446,14 +523,15 @@ mod tests {
                 bytes.extend_from_slice(&e.1.to_le_bytes());
                 bytes.extend_from_slice(&(i as i64).to_le_bytes());
                 bytes.push(e.2 as u8);
+                bytes.resize((i + 1) * stride, 0xff);
             }
             let n = ev.len();
-            let col = |offset, dtype| Column::new(&bytes, offset, 13, n, dtype).unwrap();
+            let col = |offset, dtype| Column::new(&bytes, offset, stride, n, dtype).unwrap();
             let events = Events::new(col(0, Dtype::U16), col(2, Dtype::U16), Some(col(4, Dtype::I64)), col(12, Dtype::I8)).unwrap();
             let mut got = Vec::new();
             for_each_keys(&events, sensor, |k| got.extend_from_slice(k)).unwrap();
             let want: Vec<u32> = ev.iter().map(|e| 2 * (e.1 as u32 * width as u32 + e.0 as u32) + (e.2 <= 0) as u32).collect();
-            assert_eq!(got, want, "{width} x {height}");
+            assert_eq!(got, want, "{width} x {height}, {stride}-byte records");
         }
     }
 }

@@ -73,7 +73,7 @@ pub fn noise_frame(frame: &[u8], params: &NoiseParams, rng: &mut Rng, out: &mut 
 /// `(seed, first_index + i)`, so results do not depend on threads or on how a batch is split.
 pub fn noise_batch(frames: &[u8], frame_len: usize, params: &NoiseParams, seed: u64, first_index: u64, out: &mut [f32]) -> Result<()> {
     params.validate()?;
-    if frame_len == 0 || frame_len % 3 != 0 || frames.len() % frame_len != 0 || out.len() != frames.len() {
+    if frame_len == 0 || !frame_len.is_multiple_of(3) || !frames.len().is_multiple_of(frame_len) || out.len() != frames.len() {
         return Err(Error::Length(format!(
             "noise needs whole (H, W, 3) frames: {} bytes in, {} floats out, frame of {frame_len}",
             frames.len(),

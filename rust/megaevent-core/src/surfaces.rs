@@ -293,7 +293,7 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     // Adds the event of `key` at `t` to its two nearest bins of `sums`, where bin `b` of the
     // event's pixel sits at `base + b * stride`.
     let add = |sums: &mut [f64], key: usize, t: i64, base: usize, stride: usize| {
-        let pol = if key % 2 == 0 { 1.0 } else { -1.0 };
+        let pol = if key.is_multiple_of(2) { 1.0 } else { -1.0 };
         // tn >= 0, so truncation is the floor (and needs no libm call without SSE4.1).
         let tn = t.wrapping_sub(t0) as u64 as f64 * scale;
         let lo = tn as usize;

@@ -259,7 +259,7 @@ mod tests {
             let dense: Vec<u64> = (0..len)
                 .map(|_| {
                     state = crate::rng::splitmix64(state);
-                    if state % 3 == 0 {
+                    if state.is_multiple_of(3) {
                         0
                     } else {
                         state % 50
