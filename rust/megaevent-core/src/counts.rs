@@ -52,17 +52,21 @@ pub(crate) fn over_slices<T: Send>(n: usize, parts: usize, file: impl Fn(usize, 
 #[derive(Clone, Debug)]
 pub struct Counts {
     pub sensor: Sensor,
-    pub data: Vec<u16>,
+    pub(crate) data: Vec<u16>,
     /// `(key, true count)` of every key whose count wrapped, sorted by key.
     pub wrapped: Vec<(usize, u32)>,
     /// After a sparse count, every key whose count is not zero, each once; `None` after a dense
     /// count, when any key may be non-zero.
     nonzero: Option<Vec<u32>>,
+    /// The ON and OFF histograms of `data` as it stands (counts modulo 2^16), when the count
+    /// that wrote it made them: the banded count tallies each band while it is still in L2,
+    /// which spares the histogram a pass over the planes.
+    marginals: Option<(CountHist, CountHist)>,
 }
 
 impl Counts {
     pub fn zeros(sensor: Sensor) -> Self {
-        Counts { sensor, data: vec![0; 2 * sensor.pixels()], wrapped: Vec::new(), nonzero: Some(Vec::new()) }
+        Counts { sensor, data: vec![0; 2 * sensor.pixels()], wrapped: Vec::new(), nonzero: Some(Vec::new()), marginals: None }
     }
 
     /// The only keys with a non-zero count, when the last count was sparse.
@@ -87,6 +91,7 @@ impl Counts {
     /// `parallel` lets one long stream use the thread pool (batches leave it off and
     /// parallelise over frames).
     pub fn count(&mut self, events: &Events, parallel: bool) -> Result<()> {
+        self.marginals = None;
         if is_sparse(events.len(), self.data.len()) {
             let wraps = self.count_sparse(events);
             self.set_wrapped(wraps?);
@@ -158,7 +163,7 @@ impl Counts {
             for_each_keys(&events.slice(begin, end), sensor, |keys| file_keys(&mut local, &mut cursors, keys))?;
             Ok(local)
         })?;
-        let replay = |(band, plane): (usize, &mut [u16])| -> Vec<usize> {
+        let replay = |(band, plane): (usize, &mut [u16])| -> (Vec<usize>, CountHist, CountHist) {
             plane.fill(0);
             let mut wraps = Vec::new();
             let base = band * BAND_KEYS;
@@ -171,14 +176,23 @@ impl Counts {
                     buckets.iter().flat_map(|part| &part[band]).for_each(|&k| bump(&mut plane[k as usize], base + k as usize, &mut wraps))
                 }
             }
-            wraps
+            // A band starts at an even key, so its pairs are (ON, OFF) as in the whole plane.
+            let (on, off) = pair_marginals(plane);
+            (wraps, on, off)
         };
-        let wraps: Vec<usize> = if parts > 1 {
-            self.data.par_chunks_mut(BAND_KEYS).enumerate().flat_map_iter(replay).collect()
+        let bands: Vec<_> = if parts > 1 {
+            self.data.par_chunks_mut(BAND_KEYS).enumerate().map(replay).collect()
         } else {
-            self.data.chunks_mut(BAND_KEYS).enumerate().flat_map(replay).collect()
+            self.data.chunks_mut(BAND_KEYS).enumerate().map(replay).collect()
         };
         KEY_BUCKETS.give(buckets.into_iter().flatten());
+        let (mut on, mut off, mut wraps) = (CountHist::new(), CountHist::new(), Vec::new());
+        for (band_wraps, band_on, band_off) in bands {
+            wraps.extend(band_wraps);
+            on.merge(&band_on);
+            off.merge(&band_off);
+        }
+        self.marginals = Some((on, off));
         Ok(wraps)
     }
 
@@ -186,6 +200,7 @@ impl Counts {
     /// (which may touch any key, so the counts are dense from here on).
     pub(crate) fn clear(&mut self) {
         self.data.fill(0);
+        self.marginals = None;
         self.wrapped.clear();
         self.nonzero = None;
     }
@@ -194,6 +209,7 @@ impl Counts {
     /// 2^16; [`Counts::set_wrapped`] turns the notes into true counts.
     #[inline]
     pub(crate) fn add(&mut self, key: usize, n: u32, wraps: &mut Vec<usize>) {
+        self.marginals = None;
         let total = self.data[key] as u64 + n as u64;
         self.data[key] = total as u16;
         for _ in 0..total >> 16 {
@@ -230,6 +246,7 @@ impl Counts {
     /// Histograms of the non-zero ON and OFF counts.
     pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
         let (mut on, mut off) = match &self.nonzero {
+            _ if self.marginals.is_some() => self.marginals.clone().expect("checked"),
             Some(keys) => {
                 let (mut on, mut off) = (CountHist::new(), CountHist::new());
                 for &k in keys {
@@ -352,14 +369,28 @@ mod tests {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let got = pool.install(|| Counts::from_events(&owned.events(), sensor)).unwrap();
             assert_eq!((0..want.len()).map(|k| got.get(k)).collect::<Vec<_>>(), want, "{threads} threads");
+            assert_hists_match(&got, &want);
+        }
+    }
+
+    /// The histograms `counts.hists` gives (tallied band by band on the partitioned path)
+    /// against those of the true counts `want`, at every rank that matters.
+    fn assert_hists_match(counts: &Counts, want: &[u32]) {
+        let (mut on, mut off) = counts.hists(false);
+        let (mut want_on, mut want_off) = (CountHist::new(), CountHist::new());
+        want_on.extend(want.iter().step_by(2).copied());
+        want_off.extend(want.iter().skip(1).step_by(2).copied());
+        assert_eq!((on.len(), off.len(), on.max(), off.max()), (want_on.len(), want_off.len(), want_on.max(), want_off.max()));
+        for q in [0.0, 10.0, 50.0, 99.0, 100.0] {
+            assert_eq!((on.percentile(q), off.percentile(q)), (want_on.percentile(q), want_off.percentile(q)), "q = {q}");
         }
     }
 
     #[test]
     fn counts_past_u16_keep_their_true_value_on_every_path() {
-        // A hot pixel with 3 * 65536 + 5 ON events among others, small and large sensors (the
-        // direct and the partitioned count).
-        for (w, h) in [(4usize, 4usize), (200, 100)] {
+        // A hot pixel with 3 * 65536 + 5 ON events among others, on sensors small and large
+        // enough for the direct and for the partitioned count.
+        for (w, h) in [(4usize, 4usize), (200, 100), (300, 200)] {
             let sensor = Sensor::new(w, h).unwrap();
             let hot = 3 * 65536 + 5;
             let mut ev: Vec<_> = (0..hot).map(|i| (1u16, 1u16, i as i64, 1i8)).collect();
@@ -370,6 +401,7 @@ mod tests {
             assert_eq!((0..want.len()).map(|k| c.get(k)).collect::<Vec<_>>(), want, "{w}x{h}");
             let (on, _) = c.hists(false);
             assert_eq!((on.len(), on.max()), (1, hot as u32));
+            assert_hists_match(&c, &want);
         }
     }
 
