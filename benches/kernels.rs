@@ -48,7 +48,7 @@ fn bench(c: &mut Criterion) {
         g.throughput(Throughput::Elements(2_000_000));
         for &(_, samples, name, rep) in frames.iter().filter(|f| f.0 == group) {
             g.sample_size(samples);
-            g.bench_function(name, |b| b.iter(|| render::render(rep, &events(&hd), sensor, 50_000).unwrap()));
+            g.bench_function(name, |b| b.iter(|| render::render(rep, &events(&hd), sensor, Some(50_000)).unwrap()));
         }
         g.finish();
     }

@@ -103,6 +103,19 @@ def test_time_frames_split_over_pixel_blocks_match_numpy(coord, time, n):
     np.testing.assert_allclose(frames.voxel_grid(ev, (w, h), 4), ref.voxel(ev, w, h, 4), rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.parametrize("n", [500, 40_000, 300_000])
+def test_surfaces_measure_ages_from_the_largest_timestamp_by_default(n):
+    # The default window end is found while the events are scattered (sparse, direct and
+    # banded paths); shuffled, the stream's largest timestamp is not its last one.
+    w, h = 400, 331
+    ev = stream(np.random.default_rng(12), w, h, n)
+    ev = ev[np.random.default_rng(13).permutation(n)]
+    assert ev["t"][-1] != ev["t"].max()
+    t_end = int(ev["t"].max()) + 1
+    np.testing.assert_allclose(frames.time_surface(ev, (w, h), 80.0), ref.time_surface(ev, w, h, t_end, 80.0), atol=1e-6)
+    np.testing.assert_allclose(frames.exp_time_surface(ev, (w, h), 2e4), ref.exp_time_surface(ev, w, h, t_end, 2e4), rtol=1e-6, atol=1e-7)
+
+
 def test_sparse_and_dense_time_surfaces_in_turn_match_numpy():
     # A quiet window resets and lists only the keys it touches; each frame must still equal
     # NumPy whatever came before it on this thread: a dense frame, a sparse one, or one that an

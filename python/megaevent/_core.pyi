@@ -27,7 +27,7 @@ def render_frame(
     width: int,
     height: int,
     representation: RepresentationArgs,
-    t_end: int,
+    t_end: Optional[int],
 ) -> np.ndarray: ...
 def render_table(
     events: EventSpec,

@@ -21,7 +21,6 @@ from ._columns import EventsLike, event_spec
 Representation = Literal["accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface"]
 REPRESENTATIONS: Tuple[str, ...] = ("accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface")
 _NEEDS_TIME = {"timesurface", "voxel", "exp_timesurface"}
-_MEASURES_AGE = {"timesurface", "exp_timesurface"}  # the voxel grid spans its own first to last event
 
 #: Default parameters of each representation.
 DEFAULTS = dict(percentile=99.0, max_window_ms=30.0, bins=5, tau_us=5_000.0)
@@ -86,14 +85,7 @@ def render(
     rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     width, height = _sensor(sensor_size)
     spec = event_spec(events, need_time=representation in _NEEDS_TIME)
-    if t_end is None:
-        t_end = _last_time(events) + 1 if representation in _MEASURES_AGE and len(events["x"]) else 0
-    return _core.render_frame(spec, width, height, rep, int(t_end))
-
-
-def _last_time(events: EventsLike) -> int:
-    t = events["t"]
-    return int(np.max(t))
+    return _core.render_frame(spec, width, height, rep, None if t_end is None else int(t_end))
 
 
 def accumulate(events: EventsLike, sensor_size: Sequence[int], percentile: float = 99.0) -> np.ndarray:

@@ -20,7 +20,7 @@ pub fn render_windows(rep: Representation, events: &Events, sensor: Sensor, wind
             $v.par_chunks_mut(len.max(1)).zip(windows.par_iter()).try_for_each(|(frame, w)| {
                 let ev = events.slice(w.begin, w.end);
                 with_scratch(sensor, |scratch| {
-                    render_into(rep, &ev, sensor, w.t_end, scratch, crate::render::FrameMut::$variant(frame), false)
+                    render_into(rep, &ev, sensor, Some(w.t_end), scratch, crate::render::FrameMut::$variant(frame), false)
                 })
                 .map_err(|e| crate::counts::offset_index(e, w.begin))
             })

@@ -292,7 +292,7 @@ fn convert_one(w: &mut Worker, job: &Job, o: &Options, clock: &mut Clock) -> Res
                     Some(Column::dense(as_bytes_i64(&ev.t), Dtype::I64)?),
                     Column::dense(as_bytes_i8(&ev.p), Dtype::I8)?,
                 )?;
-                render_into(representation, &events, sensor, o.variant.span_us(), scratch, FrameMut::U8(&mut w.frame), false)?;
+                render_into(representation, &events, sensor, Some(o.variant.span_us()), scratch, FrameMut::U8(&mut w.frame), false)?;
                 clock.lap(4);
                 Some(ev.len() as u64)
             };

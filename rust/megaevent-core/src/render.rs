@@ -122,13 +122,14 @@ impl Scratch {
 }
 
 /// Renders `events` as one frame into `out`. `t_end` is the exclusive end of the window, the
-/// instant from which the time surfaces measure ages. `parallel` spreads one frame over the
+/// instant from which the time surfaces measure ages; `None` takes the largest timestamp + 1,
+/// found while the events are scattered. `parallel` spreads one frame over the
 /// thread pool (for one large frame); batches leave it off and parallelise over frames.
 pub fn render_into(
     rep: Representation,
     events: &Events,
     sensor: Sensor,
-    t_end: i64,
+    t_end: Option<i64>,
     scratch: &mut Scratch,
     out: FrameMut,
     parallel: bool,
@@ -150,10 +151,12 @@ pub fn render_into(
         }
         (Representation::TimeSurface { max_window_ms }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest, parallel)?;
+            let t_end = t_end.unwrap_or(scratch.latest.last.saturating_add(1));
             linear_surface(&scratch.latest, sensor, t_end, max_window_ms, out, parallel);
         }
         (Representation::ExpTimeSurface { tau_us }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest, parallel)?;
+            let t_end = t_end.unwrap_or(scratch.latest.last.saturating_add(1));
             exp_surface(&scratch.latest, sensor, t_end, tau_us, out, parallel);
         }
         (Representation::Voxel { bins }, FrameMut::F32(out)) => voxel(events, sensor, bins, &mut scratch.sums, out, parallel)?,
@@ -258,7 +261,7 @@ pub(crate) fn countmask_rgb(v_on: f32, v_off: f32, any: bool) -> [u8; 3] {
 }
 
 /// Renders one window into a freshly allocated buffer (convenience for single frames).
-pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: i64) -> Result<FrameBuf> {
+pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: Option<i64>) -> Result<FrameBuf> {
     let mut buf = FrameBuf::zeros(rep.dtype(), rep.frame_len(sensor));
     render_to(rep, events, sensor, t_end, buf.as_mut())?;
     Ok(buf)
@@ -266,7 +269,7 @@ pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: i64) 
 
 /// [`render`] into a caller's buffer of `rep.frame_len(sensor)` elements, whose old contents
 /// never matter: every element is written (so a binding may hand it memory it never zeroed).
-pub fn render_to(rep: Representation, events: &Events, sensor: Sensor, t_end: i64, out: FrameMut) -> Result<()> {
+pub fn render_to(rep: Representation, events: &Events, sensor: Sensor, t_end: Option<i64>, out: FrameMut) -> Result<()> {
     with_scratch(sensor, |scratch| render_into(rep, events, sensor, t_end, scratch, out, true))
 }
 
@@ -356,7 +359,7 @@ mod tests {
 
     fn frame_u8(rep: Representation, ev: &[(u16, u16, i64, i8)], w: usize, h: usize) -> Vec<u8> {
         let owned = Owned::new(ev);
-        match render(rep, &owned.events(), Sensor::new(w, h).unwrap(), 0).unwrap() {
+        match render(rep, &owned.events(), Sensor::new(w, h).unwrap(), None).unwrap() {
             FrameBuf::U8(v) => v,
             _ => unreachable!(),
         }
@@ -418,7 +421,7 @@ mod tests {
                     FrameBuf::F32(v) => v.fill(f32::NAN),
                 }
                 for f in &mut frames {
-                    render_to(rep, &owned.events(), sensor, 50, f.as_mut()).unwrap();
+                    render_to(rep, &owned.events(), sensor, Some(50), f.as_mut()).unwrap();
                 }
                 let bits = |f: &FrameBuf| match f {
                     FrameBuf::U8(v) => v.iter().map(|&x| x as u32).collect::<Vec<_>>(),
@@ -433,7 +436,7 @@ mod tests {
     #[test]
     fn bad_percentile_is_rejected() {
         let owned = Owned::new(&[]);
-        let err = render(Representation::Accumulate { percentile: 101.0 }, &owned.events(), Sensor::new(1, 1).unwrap(), 0);
+        let err = render(Representation::Accumulate { percentile: 101.0 }, &owned.events(), Sensor::new(1, 1).unwrap(), None);
         assert!(err.is_err());
     }
 }

@@ -30,13 +30,16 @@ static TIME_BUCKETS: Pool<i64> = Pool::new();
 /// so the order of the events does not matter).
 pub(crate) struct Latest {
     times: Vec<i64>,
+    /// The largest timestamp of the stream (`i64::MIN` when empty), found in the same pass:
+    /// the default window end of the surfaces without a second read of every record.
+    pub(crate) last: i64,
     /// After a sparse stream, every key whose time is set, each once; `None` after a dense one.
     touched: Option<Vec<u32>>,
 }
 
 impl Latest {
     pub(crate) fn new() -> Self {
-        Latest { times: Vec::new(), touched: Some(Vec::new()) }
+        Latest { times: Vec::new(), last: i64::MIN, touched: Some(Vec::new()) }
     }
 }
 
@@ -47,16 +50,18 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
     let t = events.times()?;
     let n_keys = 2 * sensor.pixels();
     if latest.times.len() != n_keys {
-        *latest = Latest { times: vec![i64::MIN; n_keys], touched: Some(Vec::new()) };
+        *latest = Latest { times: vec![i64::MIN; n_keys], last: i64::MIN, touched: Some(Vec::new()) };
     }
     let times = &mut latest.times;
     if !is_sparse(events.len(), n_keys) {
         latest.touched = None;
-        if banded(events, sensor) {
-            return latest_banded(events, sensor, times, parallel);
-        }
-        times.fill(i64::MIN);
-        return for_each_timed_key(events, &t, sensor, |key, t| times[key] = times[key].max(t));
+        latest.last = if banded(events, sensor) {
+            latest_banded(events, sensor, times, parallel)?
+        } else {
+            times.fill(i64::MIN);
+            for_each_timed_key(events, &t, sensor, |key, t| times[key] = times[key].max(t))?
+        };
+        return Ok(());
     }
     reset_keys(times, latest.touched.take().as_deref(), i64::MIN);
     let mut touched = Vec::new();
@@ -69,18 +74,23 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
     // Kept even when an event off the sensor stopped the scatter, so the next reset stays sparse
     // (without it, the next call would reset the whole plane: slower, still exact).
     latest.touched = Some(touched);
-    scattered
+    latest.last = scattered?;
+    Ok(())
 }
 
-/// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order.
-fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<()> {
+/// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order; gives the largest
+/// timestamp (`i64::MIN` for no event).
+fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<i64> {
     let mut ts = [0i64; CHUNK];
-    let mut start = 0;
+    let (mut start, mut last) = (0, i64::MIN);
     for_each_keys(events, sensor, |keys| {
-        t.fill(start, &mut ts[..keys.len()]);
-        keys.iter().zip(&ts).for_each(|(&key, &t)| f(key as usize, t));
+        let ts = &mut ts[..keys.len()];
+        t.fill(start, ts);
+        last = ts.iter().fold(last, |a, &b| a.max(b));
+        keys.iter().zip(ts.iter()).for_each(|(&key, &t)| f(key as usize, t));
         start += keys.len();
-    })
+    })?;
+    Ok(last)
 }
 
 /// Whether a stream scatters band by band (see [`BANDED_MIN_EVENTS`]).
@@ -91,7 +101,11 @@ fn banded(events: &Events, sensor: Sensor) -> bool {
 /// Pass 1 of a banded scatter: each event's in-band key and timestamp, filed in the buckets of
 /// its band of [`BAND_KEYS`] (parallel over slices of the stream), `[part][band]`. The buckets go
 /// back to their pools on drop.
-struct Filed(Vec<Vec<(Vec<u16>, Vec<i64>)>>);
+struct Filed {
+    parts: Vec<Vec<(Vec<u16>, Vec<i64>)>>,
+    /// The largest timestamp filed.
+    last: i64,
+}
 
 impl Filed {
     fn new(events: &Events, sensor: Sensor, parallel: bool) -> Result<Filed> {
@@ -100,33 +114,35 @@ impl Filed {
         let parts = over_slices(events.len(), parts, |begin, end| {
             let mut local: Vec<(Vec<u16>, Vec<i64>)> = (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect();
             let part = events.slice(begin, end);
-            for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
+            let last = for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
                 let (keys, times) = &mut local[key / BAND_KEYS];
                 keys.push((key % BAND_KEYS) as u16);
                 times.push(t);
             })?;
-            Ok(local)
+            Ok((local, last))
         })?;
-        Ok(Filed(parts))
+        let last = parts.iter().map(|p| p.1).max().unwrap_or(i64::MIN);
+        Ok(Filed { parts: parts.into_iter().map(|p| p.0).collect(), last })
     }
 
     /// The in-band key and the timestamp of each event of `band`, in stream order.
     fn band(&self, band: usize) -> impl Iterator<Item = (usize, i64)> + '_ {
-        self.0.iter().flat_map(move |part| part[band].0.iter().zip(&part[band].1).map(|(&k, &t)| (k as usize, t)))
+        self.parts.iter().flat_map(move |part| part[band].0.iter().zip(&part[band].1).map(|(&k, &t)| (k as usize, t)))
     }
 }
 
 impl Drop for Filed {
     fn drop(&mut self) {
-        let (keys, times): (Vec<_>, Vec<_>) = std::mem::take(&mut self.0).into_iter().flatten().unzip();
+        let (keys, times): (Vec<_>, Vec<_>) = std::mem::take(&mut self.parts).into_iter().flatten().unzip();
         KEY_BUCKETS.give(keys);
         TIME_BUCKETS.give(times);
     }
 }
 
 /// Pass 2 of the banded latest timestamps (parallel over bands): each band is reset and takes
-/// its maxima while it sits in L2. Every element of `latest` is written.
-fn latest_banded(events: &Events, sensor: Sensor, latest: &mut [i64], parallel: bool) -> Result<()> {
+/// its maxima while it sits in L2. Every element of `latest` is written; gives the largest
+/// timestamp.
+fn latest_banded(events: &Events, sensor: Sensor, latest: &mut [i64], parallel: bool) -> Result<i64> {
     let filed = Filed::new(events, sensor, parallel)?;
     let replay = |(band, slots): (usize, &mut [i64])| {
         slots.fill(i64::MIN);
@@ -139,7 +155,7 @@ fn latest_banded(events: &Events, sensor: Sensor, latest: &mut [i64], parallel: 
     } else {
         latest.chunks_mut(BAND_KEYS).enumerate().for_each(replay);
     }
-    Ok(())
+    Ok(filed.last)
 }
 
 /// Splits `out` (planes of `px` values) into blocks of `block` pixels and calls

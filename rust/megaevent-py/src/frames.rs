@@ -39,7 +39,7 @@ pub fn render_frame<'py>(
     width: usize,
     height: usize,
     representation: RepresentationArgs,
-    t_end: i64,
+    t_end: Option<i64>,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
     let rep = representation.build()?;
     let ev = events.events().map_err(CoreError)?;

@@ -182,7 +182,7 @@ fn render_list(rep: Representation, list: &EventList, sensor: Sensor, span_us: i
         Some(Column::dense(&t, Dtype::I64)?),
         Column::dense(&p, Dtype::I8)?,
     )?;
-    render_into(rep, &ev, sensor, span_us, &mut Scratch::new(sensor), out, false)
+    render_into(rep, &ev, sensor, Some(span_us), &mut Scratch::new(sensor), out, false)
 }
 
 /// `min(c, thr) / thr` in float32 (`render`'s plane normalisation); 0 for an empty plane.
@@ -233,7 +233,7 @@ mod tests {
             Column::dense(&p, Dtype::I8).unwrap(),
         )
         .unwrap();
-        render(rep, &ev, sensor, v.span_us()).unwrap()
+        render(rep, &ev, sensor, Some(v.span_us())).unwrap()
     }
 
     #[test]
