@@ -76,7 +76,7 @@ def render(
     t_end: Optional[int] = None,
 ) -> np.ndarray:
     """One frame from all ``events``. ``t_end`` (exclusive end of the window, from which the time
-    surfaces measure ages) defaults to the last timestamp + 1.
+    surfaces measure ages) defaults to the largest timestamp + 1.
 
     Shapes and types: accumulate, countmask ``(H, W, 3)`` uint8; histogram ``(2, H, W)`` uint32
     ``[ON, OFF]``; timesurface ``(10, H, W)`` float32 (OFF channels first); voxel

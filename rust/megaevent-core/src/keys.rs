@@ -187,7 +187,8 @@ mod gather {
 
     /// Eight records read as two 64-byte loads and one two-source byte permute (AVX-512 VBMI)
     /// that moves their x, y and p to words, instead of eight 16-byte loads, four inserts and
-    /// four shuffles: the key loop issues a quarter of the instructions.
+    /// four shuffles (27 % fewer perf samples in the key loop of a 2 M-event frame; the frame
+    /// gains less, since the loop mostly waits on memory).
     struct Window {
         /// Output byte b takes byte `index[b]` of the 128 loaded; bytes outside `keep` are zero.
         index: [u8; 64],
@@ -336,6 +337,8 @@ mod gather {
         #[target_feature(enable = "avx2")]
         unsafe fn keys(&self, streams: &[Lane], start: usize, keys: &mut [u32], w: i16, h: i16) -> __m256i {
             if let Some(window) = &self.window {
+                // SAFETY: a Window exists only where AVX-512 F, BW and VBMI were detected, and
+                // `safe_len` (which the caller keeps to) is its own: 128-byte reads stay inside.
                 return self.keys_avx512(window, streams, start, keys, w, h);
             }
             let shuffle = _mm256_broadcastsi128_si256(_mm_loadu_si128(self.shuffle.as_ptr() as *const __m128i));

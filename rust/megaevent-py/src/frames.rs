@@ -30,7 +30,7 @@ pub fn window_table<'py>(
     Ok(PyArray1::from_vec(py, flat).reshape([n, 4])?.into_any().cast_into::<PyUntypedArray>()?)
 }
 
-/// Renders one frame (parallel inside the frame).
+/// Renders one frame (parallel inside the frame); `t_end = None` is the largest timestamp + 1.
 #[pyfunction]
 #[pyo3(signature = (events, width, height, representation, t_end))]
 pub fn render_frame<'py>(
