@@ -144,8 +144,9 @@ def windowed(repeat, seconds):
             path = os.path.join(tmp, "stream.npz")
             eventcv.from_numpy(np.stack([ev["t"], ev["x"], ev["y"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="txyp").save(path)
             reader = eventcv.open(path, dt_ms=50, repr="redblue", sensor_size=(w, h))
-            # eventcv's batch path is slow: time its first 200 frames and compare per frame.
-            idx = list(range(min(reader.n_slices, k, 200)))
+            # eventcv's batch path is slow (about half a second a frame here): time its first
+            # 50 frames and compare per frame.
+            idx = list(range(min(reader.n_slices, k, 50)))
             reader.batch(idx[:2])
             t_ecv = best(lambda: reader.batch(idx), 1) * k / len(idx)
             row(f"eventcv open(dt_ms=50).batch, scaled from {len(idx)}", t_ecv, n)
