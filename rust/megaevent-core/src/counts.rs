@@ -206,10 +206,12 @@ impl Counts {
     }
 
     /// Adds `n` events to `key`, noting in `wraps` each time the count passes a multiple of
-    /// 2^16; [`Counts::set_wrapped`] turns the notes into true counts.
+    /// 2^16; [`Counts::set_wrapped`] turns the notes into true counts. Follows [`Counts::clear`]
+    /// (or a fresh `Counts`), which drops the tallied histograms: a reset per call here would sit
+    /// in the fused I2E loop.
     #[inline]
     pub(crate) fn add(&mut self, key: usize, n: u32, wraps: &mut Vec<usize>) {
-        self.marginals = None;
+        debug_assert!(self.marginals.is_none(), "Counts::add without Counts::clear");
         let total = self.data[key] as u64 + n as u64;
         self.data[key] = total as u16;
         for _ in 0..total >> 16 {
@@ -245,16 +247,16 @@ impl Counts {
 
     /// Histograms of the non-zero ON and OFF counts.
     pub fn hists(&self, parallel: bool) -> (CountHist, CountHist) {
-        let (mut on, mut off) = match &self.nonzero {
-            _ if self.marginals.is_some() => self.marginals.clone().expect("checked"),
-            Some(keys) => {
+        let (mut on, mut off) = match (&self.marginals, &self.nonzero) {
+            (Some(tallied), _) => tallied.clone(),
+            (None, Some(keys)) => {
                 let (mut on, mut off) = (CountHist::new(), CountHist::new());
                 for &k in keys {
                     if k % 2 == 0 { &mut on } else { &mut off }.add(self.data[k as usize] as u32);
                 }
                 (on, off)
             }
-            None if parallel => self
+            (None, None) if parallel => self
                 .data
                 .par_chunks(2 * 65536)
                 .map(pair_marginals)
@@ -264,7 +266,7 @@ impl Counts {
                     (on, off)
                 })
                 .expect("a sensor has at least one pixel"),
-            None => pair_marginals(&self.data),
+            (None, None) => pair_marginals(&self.data),
         };
         for &(key, count) in &self.wrapped {
             let hist = if key % 2 == 0 { &mut on } else { &mut off };

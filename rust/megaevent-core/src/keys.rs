@@ -209,17 +209,15 @@ mod gather {
             }
             let (mut index, mut keep) = ([0u8; 64], 0u64);
             for r in 0..8 {
-                let put = |out: usize, word: usize, index: &mut [u8; 64], keep: &mut u64| {
+                // (first output byte, word of `shuffle`) for x, y and p; -1 in `shuffle` is a zero.
+                for (out, word) in [(4 * r, 0), (4 * r + 2, 1), (32 + 4 * r, 2)] {
                     for b in 0..2 {
                         if let Ok(from) = u8::try_from(shuffle[2 * word + b]) {
                             index[out + b] = (r * stride) as u8 + from;
-                            *keep |= 1 << (out + b);
+                            keep |= 1 << (out + b);
                         }
                     }
-                };
-                put(4 * r, 0, &mut index, &mut keep);
-                put(4 * r + 2, 1, &mut index, &mut keep);
-                put(32 + 4 * r, 2, &mut index, &mut keep);
+                }
             }
             Some(Window { index, keep, safe_len: low.safe_len(128) })
         }
@@ -271,7 +269,8 @@ mod gather {
                 }
             }
             let packed = Packed::of(events, sensor);
-            // The packed loop reads 16 bytes a record, its tail 4 bytes a field.
+            // The packed loop reads 16 bytes a record (128 from every eighth on the permute path),
+            // its tail 4 bytes a field.
             let safe_len = packed.as_ref().map_or(safe_len, |k| k.safe_len.min(safe_len));
             Some(Layout { x, y, p, w: sensor.width as u32, h: sensor.height as u32, safe_len, streams, packed })
         }
@@ -300,10 +299,12 @@ mod gather {
             let (one, zero) = (_mm256_set1_epi32(1), _mm256_setzero_si256());
             let mut outside = zero;
             let n8 = keys.len() / 8 * 8;
+            // The gathers, for the layouts the shuffle or permute of `Packed` does not cover.
+            let gathered = if self.packed.is_some() { 0 } else { n8 };
             if let Some(packed) = &self.packed {
                 outside = packed.keys(&self.streams, start, &mut keys[..n8], self.w as i16, self.h as i16);
             }
-            for k in (0..if self.packed.is_some() { 0 } else { n8 }).step_by(8) {
+            for k in (0..gathered).step_by(8) {
                 let i = start + k;
                 for lane in &self.streams {
                     lane.prefetch(i);
