@@ -5,7 +5,8 @@
 (a) one frame of 2 M events on a 1280 x 720 sensor, (a') one of 10,000 events on the same
 sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames);
 (c) the time frames (surfaces, voxel grid) of the frame of (a), (c') those of the frame of (a').
-Prints events/s and ratios. Not a test: the machines are noisy, so the figures belong in
+Prints events/s and ratios; every eventcv time includes its frame's ``.numpy()``, since
+megaevent's time includes its NumPy output. Not a test: the machines are noisy, so the figures belong in
 notes, not in assertions.
 """
 
@@ -58,8 +59,8 @@ def clustered(n, w, h, span_us, seed=0):
     return make_events(x.astype(np.int64), y, t, rng.random(n) < 0.5)
 
 
-def interleaved(fns, repeat):
-    """Best time of each function, timed in turn within each repeat after one warm-up call, so
+def interleaved_runs(fns, repeat):
+    """Every time of each function, timed in turn within each repeat after one warm-up call, so
     that every candidate sees the same machine state (a quiet or a busy moment of a shared VM)."""
     for fn in fns.values():
         fn()
@@ -69,7 +70,25 @@ def interleaved(fns, repeat):
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
-    return {name: min(v) for name, v in times.items()}
+    return times
+
+
+def interleaved(fns, repeat):
+    """Best time of each function, timed in turn (see :func:`interleaved_runs`)."""
+    return {name: min(v) for name, v in interleaved_runs(fns, repeat).items()}
+
+
+def paired(runs, ours, peer):
+    """The ratio within each repeat (the two calls ran back to back), as a median and a range:
+    the ratio of best times alone hides how much a shared VM moves it between runs."""
+    ratios = np.array(runs[peer]) / np.array(runs[ours])
+    print(f"  {'  per repeat, peer time / ours':<34} median {np.median(ratios):.1f}x, {ratios.min():.1f}x to {ratios.max():.1f}x over {len(ratios)} repeats")
+
+
+def ecv_frame(make):
+    """An eventcv frame as a NumPy array, which is what megaevent returns: eventcv hands back
+    its own frame object, whose ``.numpy()`` makes the array (16 ms of a sparse voxel grid)."""
+    return lambda: make().numpy()
 
 
 def single_frame(repeat):
@@ -79,14 +98,17 @@ def single_frame(repeat):
     fns = {"me": lambda: frames.accumulate(ev, (w, h)), "me_cm": lambda: frames.countmask(ev, (w, h))}
     if eventcv is not None:
         s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
-        fns.update(ecv=s.redblue, ecv_cm=s.countmask)
-    t = interleaved(fns, repeat)
+        fns.update(ecv=ecv_frame(s.redblue), ecv_cm=ecv_frame(s.countmask))
+    runs = interleaved_runs(fns, repeat)
+    t = {name: min(v) for name, v in runs.items()}
     t_np = best(lambda: ref.accumulate(ev, w, h), max(1, repeat // 5))
     if eventcv is not None:
         row("eventcv redblue", t["ecv"], n)
         row("megaevent accumulate (vs redblue)", t["me"], n, t["ecv"])
+        paired(runs, "me", "ecv")
         row("eventcv countmask", t["ecv_cm"], n)
         row("megaevent countmask (vs countmask)", t["me_cm"], n, t["ecv_cm"])
+        paired(runs, "me_cm", "ecv_cm")
     row("numpy accumulate", t_np, n)
     row("megaevent accumulate (vs numpy)", t["me"], n, t_np)
     raw = ev.view(np.uint8)[: ev.nbytes // 8 * 8].view(np.uint64)
@@ -103,7 +125,7 @@ def sparse_frame(repeat):
     fns = {"me": lambda: frames.accumulate(ev, (w, h))}
     if eventcv is not None:
         s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
-        fns["ecv"] = s.redblue
+        fns["ecv"] = ecv_frame(s.redblue)
     t = interleaved(fns, 5 * repeat)
     t_np = best(lambda: ref.accumulate(ev, w, h), repeat)
     if eventcv is not None:
@@ -168,7 +190,7 @@ def time_frames(repeat, n=2_000_000, seed=0, label="(c) time frames of the frame
     }
     if eventcv is not None:
         s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
-        fns.update(ecv_exp=lambda: s.tsurf(tau_us=5_000.0), ecv_vox=lambda: s.voxel(bins=5))
+        fns.update(ecv_exp=ecv_frame(lambda: s.tsurf(tau_us=5_000.0)), ecv_vox=ecv_frame(lambda: s.voxel(bins=5)))
     t = interleaved(fns, repeat)
     few = max(1, repeat // 5)
     peers = {
