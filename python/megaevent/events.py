@@ -51,3 +51,5 @@ def synthetic_stream(
     p = np.where(noise, rng.random(n) < 0.5, on)
     x = np.mod(np.round(x), width).astype(np.int64)
     return make_events(x, y, t, p)
+
+__all__ = ["EVENT_DTYPE", "make_events", "synthetic_stream"]

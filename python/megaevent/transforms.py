@@ -58,3 +58,5 @@ class Noise:
             count = len(frame) if np.ndim(frame) == 4 else 1
             index, self._calls = self._calls, self._calls + count
         return inject_noise(frame, self.params, self.seed, first_index=index)
+
+__all__ = ["Compose", "Noise", "ToFrame"]
