@@ -214,7 +214,8 @@ def main():
     args = ap.parse_args()
     repeat = 3 if args.quick else 10
     print(f"threads: RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS', 'all')}, cores {os.cpu_count()}")
-    single_frame(repeat)
+    # Three times the repeats: a 5 ms call on a shared VM needs more tries to find its floor.
+    single_frame(3 * repeat)
     sparse_frame(repeat)
     windowed(max(2, repeat // 3), 10.0 if args.quick else 60.0)
     time_frames(repeat)
