@@ -6,8 +6,8 @@
 sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames);
 (c) the time frames (surfaces, voxel grid) of the frame of (a), (c') those of the frame of (a').
 Prints events/s and ratios; every eventcv time includes its frame's ``.numpy()``, since
-megaevent's time includes its NumPy output. Not a test: the machines are noisy, so the figures belong in
-notes, not in assertions.
+megaevent's time includes its NumPy output. Not a test: the machines are noisy, so the figures
+belong in notes, not in assertions.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def interleaved(fns, repeat):
 
 
 def paired(runs, ours, peer):
-    """The ratio within each repeat (the two calls ran back to back), as a median and a range:
+    """The ratio within each repeat (both calls ran moments apart), as a median and a range:
     the ratio of best times alone hides how much a shared VM moves it between runs."""
     ratios = np.array(runs[peer]) / np.array(runs[ours])
     print(f"  {'  per repeat, peer time / ours':<34} median {np.median(ratios):.1f}x, {ratios.min():.1f}x to {ratios.max():.1f}x over {len(ratios)} repeats")
@@ -87,7 +87,7 @@ def paired(runs, ours, peer):
 
 def ecv_frame(make):
     """An eventcv frame as a NumPy array, which is what megaevent returns: eventcv hands back
-    its own frame object, whose ``.numpy()`` makes the array (16 ms of a sparse voxel grid)."""
+    its own frame object, whose ``.numpy()`` makes the array (about 10 ms of a sparse voxel grid here)."""
     return lambda: make().numpy()
 
 
