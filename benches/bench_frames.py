@@ -73,9 +73,14 @@ def interleaved_runs(fns, repeat):
     return times
 
 
+def fastest(runs):
+    """Best time of each function of :func:`interleaved_runs`."""
+    return {name: min(v) for name, v in runs.items()}
+
+
 def interleaved(fns, repeat):
     """Best time of each function, timed in turn (see :func:`interleaved_runs`)."""
-    return {name: min(v) for name, v in interleaved_runs(fns, repeat).items()}
+    return fastest(interleaved_runs(fns, repeat))
 
 
 def paired(runs, ours, peer):
@@ -100,7 +105,7 @@ def single_frame(repeat):
         s = eventcv.from_numpy(np.stack([ev["x"], ev["y"], ev["t"], ev["p"]], 1).astype(np.int64), sensor_size=(w, h), time_unit="us", order="xytp")
         fns.update(ecv=ecv_frame(s.redblue), ecv_cm=ecv_frame(s.countmask))
     runs = interleaved_runs(fns, repeat)
-    t = {name: min(v) for name, v in runs.items()}
+    t = fastest(runs)
     t_np = best(lambda: ref.accumulate(ev, w, h), max(1, repeat // 5))
     if eventcv is not None:
         row("eventcv redblue", t["ecv"], n)

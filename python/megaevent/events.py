@@ -52,4 +52,5 @@ def synthetic_stream(
     x = np.mod(np.round(x), width).astype(np.int64)
     return make_events(x, y, t, p)
 
+
 __all__ = ["EVENT_DTYPE", "make_events", "synthetic_stream"]

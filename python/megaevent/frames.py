@@ -160,4 +160,5 @@ def render_windows(
     return render_table(events, sensor_size, table, representation, percentile=percentile,
                         max_window_ms=max_window_ms, bins=bins, tau_us=tau_us)
 
+
 __all__ = ["DEFAULTS", "REPRESENTATIONS", "Representation", "accumulate", "countmask", "exp_time_surface", "histogram", "render", "render_table", "render_windows", "time_surface", "voxel_grid", "windows"]

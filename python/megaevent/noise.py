@@ -53,4 +53,5 @@ def inject_noise(
     out = _core.noise(flat, frame_len, tuple(params.gain), tuple(params.dropout), tuple(params.spurious), int(seed), int(first_index))
     return out.reshape(frames.shape)
 
+
 __all__ = ["PRESETS", "NoiseParams", "inject_noise"]

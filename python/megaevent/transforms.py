@@ -59,4 +59,5 @@ class Noise:
             index, self._calls = self._calls, self._calls + count
         return inject_noise(frame, self.params, self.seed, first_index=index)
 
+
 __all__ = ["Compose", "Noise", "ToFrame"]

@@ -41,6 +41,11 @@ impl Latest {
     pub(crate) fn new() -> Self {
         Latest { times: Vec::new(), last: i64::MIN, touched: Some(Vec::new()) }
     }
+
+    /// The window end the surfaces measure ages from: `t_end`, else the largest timestamp + 1.
+    pub(crate) fn end(&self, t_end: Option<i64>) -> i64 {
+        t_end.unwrap_or(self.last.saturating_add(1))
+    }
 }
 
 /// Fills `latest` from `events`; stops at the first event off the sensor. A sparse stream (as
