@@ -6,6 +6,8 @@ use crate::keys::for_each_keys;
 use crate::percentile::{pair_marginals, CountHist};
 use crate::pool::Pool;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 /// Streams at least this long on sensors larger than a band are counted band by band.
 const PARTITION_MIN_EVENTS: usize = 1 << 18;
@@ -34,15 +36,59 @@ pub(crate) fn reset_keys<T: Copy>(plane: &mut [T], listed: Option<&[u32]>, empty
     }
 }
 
-/// Pass 1 of a banded scatter: `file(begin, end)` on each of `parts` slices of a stream of `n`
-/// events, over the thread pool when there are several; an error names the event's own index.
-pub(crate) fn over_slices<T: Send>(n: usize, parts: usize, file: impl Fn(usize, usize) -> Result<T> + Sync) -> Result<Vec<T>> {
-    let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
-    let file = |w: &[usize]| file(w[0], w[1]).map_err(|e| offset_index(e, w[0]));
-    if parts > 1 {
-        bounds.par_windows(2).map(file).collect()
-    } else {
-        Ok(vec![file(&bounds)?])
+/// Events per slice of a banded scatter's pass 1 (see [`over_slices`]): about a tenth of a
+/// millisecond of filing, so the threads finish within that of each other.
+const SLICE_EVENTS: usize = 1 << 16;
+
+/// Pass 1 of a banded scatter: `file(&mut part, begin, end)` over slices of a stream of `n`
+/// events, dealt out in order to whichever thread of the pool comes free, each thread filing
+/// into its own part made by `part()`. Fixed halves would leave one thread idle while the other
+/// finishes: a worker woken from sleep joins 0.1 to 1 ms late on this VM, and one vCPU often
+/// runs slower than the other. Gives the parts of the threads that took a slice; an error is the
+/// one at the stream's first bad event, whatever the timing, with the event's own index.
+pub(crate) fn over_slices<T: Send>(
+    n: usize,
+    parallel: bool,
+    part: impl Fn() -> T + Sync,
+    file: impl Fn(&mut T, usize, usize) -> Result<()> + Sync,
+) -> Result<Vec<T>> {
+    let slices = n.div_ceil(SLICE_EVENTS);
+    let threads = if parallel { rayon::current_num_threads().min(slices) } else { 1 };
+    if threads <= 1 {
+        let mut one = part();
+        file(&mut one, 0, n)?;
+        return Ok(vec![one]);
+    }
+    let next = AtomicUsize::new(0);
+    // The first slice that failed so far: a thread takes no slice after it, but every slice
+    // before it is still filed, so the error kept is the stream's first.
+    let first_bad = AtomicUsize::new(usize::MAX);
+    let failure: Mutex<Option<(usize, crate::Error)>> = Mutex::new(None);
+    let parts: Vec<Option<T>> = (0..threads)
+        .into_par_iter()
+        .with_max_len(1)
+        .map(|_| {
+            let mut mine = None;
+            loop {
+                let s = next.fetch_add(1, Ordering::Relaxed);
+                if s >= slices || s > first_bad.load(Ordering::Relaxed) {
+                    break mine;
+                }
+                let (begin, end) = (s * SLICE_EVENTS, ((s + 1) * SLICE_EVENTS).min(n));
+                if let Err(e) = file(mine.get_or_insert_with(&part), begin, end) {
+                    first_bad.fetch_min(s, Ordering::Relaxed);
+                    let mut kept = failure.lock().unwrap_or_else(|e| e.into_inner());
+                    if kept.as_ref().is_none_or(|(k, _)| s < *k) {
+                        *kept = Some((s, offset_index(e, begin)));
+                    }
+                    break mine;
+                }
+            }
+        })
+        .collect();
+    match failure.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        Some((_, e)) => Err(e),
+        None => Ok(parts.into_iter().flatten().collect()),
     }
 }
 
@@ -156,12 +202,10 @@ impl Counts {
         let sensor = self.sensor;
         let n = events.len();
         let bands = self.data.len().div_ceil(BAND_KEYS);
-        let parts = if threads > 1 { threads * 2 } else { 1 };
-        let buckets: Vec<Vec<Vec<u16>>> = over_slices(n, parts, |begin, end| {
-            let mut local: Vec<Vec<u16>> = (0..bands).map(|_| KEY_BUCKETS.take()).collect();
+        let new_part = || -> Vec<Vec<u16>> { (0..bands).map(|_| KEY_BUCKETS.take()).collect() };
+        let buckets = over_slices(n, threads > 1, new_part, |local, begin, end| {
             let mut cursors = vec![std::ptr::null_mut(); bands];
-            for_each_keys(&events.slice(begin, end), sensor, |keys| file_keys(&mut local, &mut cursors, keys))?;
-            Ok(local)
+            for_each_keys(&events.slice(begin, end), sensor, |keys| file_keys(local, &mut cursors, keys))
         })?;
         let replay = |(band, plane): (usize, &mut [u16])| -> (Vec<usize>, CountHist, CountHist) {
             plane.fill(0);
@@ -180,7 +224,7 @@ impl Counts {
             let (on, off) = pair_marginals(plane);
             (wraps, on, off)
         };
-        let bands: Vec<_> = if parts > 1 {
+        let bands: Vec<_> = if threads > 1 {
             self.data.par_chunks_mut(BAND_KEYS).enumerate().map(replay).collect()
         } else {
             self.data.chunks_mut(BAND_KEYS).enumerate().map(replay).collect()
@@ -500,15 +544,26 @@ mod tests {
     }
 
     #[test]
-    fn out_of_bounds_error_names_the_global_event_index() {
-        let n = PARTITION_MIN_EVENTS * 2;
+    fn out_of_bounds_error_names_the_first_bad_event_for_any_thread_count() {
+        // A bad event near the end of every slice of the partitioned pass but the first (and
+        // on the direct path of the small sensor), so threads fail side by side, each late in
+        // its slice: whichever fails first, the error is the stream's first bad event.
+        let n = SLICE_EVENTS * 12 + 5;
+        let first = 2 * SLICE_EVENTS - 50;
         for (w, bad) in [(4u16, 9u16), (400, 400)] {
-            let mut ev: Vec<_> = (0..n).map(|i| (0u16, 0u16, i as i64, 1i8)).collect();
-            ev[n - 5].0 = bad;
+            let mut ev: Vec<_> = (0..n).map(|i| ((i % w as usize) as u16, (i % 300) as u16, i as i64, 1i8)).collect();
+            for at in (first..n).step_by(SLICE_EVENTS) {
+                ev[at].0 = bad;
+            }
             let owned = Owned::new(&ev);
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-            let err = pool.install(|| Counts::from_events(&owned.events(), Sensor::new(w as usize, 300).unwrap())).unwrap_err();
-            assert!(matches!(err, crate::Error::OutOfBounds { index, x, .. } if index == n - 5 && x == bad as i64), "{err}");
+            for threads in [1, 2, 3, 8] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let err = pool.install(|| Counts::from_events(&owned.events(), Sensor::new(w as usize, 300).unwrap())).unwrap_err();
+                assert!(
+                    matches!(err, crate::Error::OutOfBounds { index, x, .. } if index == first && x == bad as i64),
+                    "{threads} threads: {err}"
+                );
+            }
         }
     }
 }

@@ -103,11 +103,14 @@ fn banded(events: &Events, sensor: Sensor) -> bool {
     events.len() >= BANDED_MIN_EVENTS && 2 * sensor.pixels() > BAND_KEYS
 }
 
+/// One thread's filed keys and timestamps, `[band]`.
+type Buckets = Vec<(Vec<u16>, Vec<i64>)>;
+
 /// Pass 1 of a banded scatter: each event's in-band key and timestamp, filed in the buckets of
-/// its band of [`BAND_KEYS`] (parallel over slices of the stream), `[part][band]`. The buckets go
-/// back to their pools on drop.
+/// its band of [`BAND_KEYS`] (see [`over_slices`]), `[part][band]`: one part per thread that
+/// filed. The buckets go back to their pools on drop.
 struct Filed {
-    parts: Vec<Vec<(Vec<u16>, Vec<i64>)>>,
+    parts: Vec<Buckets>,
     /// The largest timestamp filed.
     last: i64,
 }
@@ -115,22 +118,23 @@ struct Filed {
 impl Filed {
     fn new(events: &Events, sensor: Sensor, parallel: bool) -> Result<Filed> {
         let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
-        let parts = if parallel { 2 * rayon::current_num_threads() } else { 1 };
-        let parts = over_slices(events.len(), parts, |begin, end| {
-            let mut local: Vec<(Vec<u16>, Vec<i64>)> = (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect();
+        let new_part = || -> (Buckets, i64) { ((0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect(), i64::MIN) };
+        let parts = over_slices(events.len(), parallel, new_part, |(local, last), begin, end| {
             let part = events.slice(begin, end);
-            let last = for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
+            let part_last = for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
                 let (keys, times) = &mut local[key / BAND_KEYS];
                 keys.push((key % BAND_KEYS) as u16);
                 times.push(t);
             })?;
-            Ok((local, last))
+            *last = (*last).max(part_last);
+            Ok(())
         })?;
         let last = parts.iter().map(|p| p.1).max().unwrap_or(i64::MIN);
         Ok(Filed { parts: parts.into_iter().map(|p| p.0).collect(), last })
     }
 
-    /// The in-band key and the timestamp of each event of `band`, in stream order.
+    /// The in-band key and the timestamp of each event of `band`, in no set order (threads take
+    /// slices of the stream as they come free; the replay keeps maxima, which order cannot change).
     fn band(&self, band: usize) -> impl Iterator<Item = (usize, i64)> + '_ {
         self.parts.iter().flat_map(move |part| part[band].0.iter().zip(&part[band].1).map(|(&k, &t)| (k as usize, t)))
     }
