@@ -92,6 +92,21 @@ pub(crate) fn over_slices<T: Send>(
     }
 }
 
+/// Pass 1 of a banded scatter whose replay needs stream order (the voxel grid sums floats, and
+/// their bits depend on the order): `file(begin, end)` on each of `parts` fixed slices of a
+/// stream of `n` events, over the thread pool when there are several, parts in stream order.
+/// The first error in stream order names the event's own index.
+pub(crate) fn over_fixed_slices<T: Send>(n: usize, parts: usize, file: impl Fn(usize, usize) -> Result<T> + Sync) -> Result<Vec<T>> {
+    let bounds: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
+    let file = |w: &[usize]| file(w[0], w[1]).map_err(|e| offset_index(e, w[0]));
+    if parts > 1 {
+        let filed: Vec<Result<T>> = bounds.par_windows(2).map(file).collect();
+        filed.into_iter().collect()
+    } else {
+        Ok(vec![file(&bounds)?])
+    }
+}
+
 /// ON and OFF counts of every pixel, interleaved (`[2 * pixel]` ON, `[2 * pixel + 1]` OFF) so an
 /// event touches one cache line. Counts are kept modulo 2^16, which halves the memory every pass
 /// reads; the rare pixel that passes 65,535 events keeps its true count in `wrapped`.

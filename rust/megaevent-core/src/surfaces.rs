@@ -4,7 +4,7 @@
 //! the pixels its events touched.
 
 use crate::column::{Column, Events, Sensor, CHUNK};
-use crate::counts::{is_sparse, over_slices, reset_keys, KEY_BUCKETS};
+use crate::counts::{is_sparse, over_fixed_slices, reset_keys, KEY_BUCKETS};
 use crate::error::Result;
 use crate::keys::for_each_keys;
 use crate::pool::Pool;
@@ -103,26 +103,11 @@ fn banded(events: &Events, sensor: Sensor) -> bool {
     events.len() >= BANDED_MIN_EVENTS && 2 * sensor.pixels() > BAND_KEYS
 }
 
-/// One thread's filed keys and timestamps, `[band]`.
-type Buckets = Vec<(Vec<u16>, Vec<i64>)>;
-
-/// What one thread filed in pass 1.
-struct Part {
-    buckets: Buckets,
-    /// Each slice this thread took, in the order it took them (which is stream order): the
-    /// slice's first event and the length of every bucket when it began.
-    slices: Vec<(usize, Vec<usize>)>,
-    /// The largest timestamp filed.
-    last: i64,
-}
-
 /// Pass 1 of a banded scatter: each event's in-band key and timestamp, filed in the buckets of
-/// its band of [`BAND_KEYS`] by the threads of [`over_slices`], which deals out slices of the
-/// stream as threads come free. The buckets go back to their pools on drop.
+/// its band of [`BAND_KEYS`] (parallel over slices of the stream), `[part][band]`. The buckets go
+/// back to their pools on drop.
 struct Filed {
-    parts: Vec<Part>,
-    /// `(first event, part, slice within the part)` of every slice, in stream order.
-    order: Vec<(usize, usize, usize)>,
+    parts: Vec<Vec<(Vec<u16>, Vec<i64>)>>,
     /// The largest timestamp filed.
     last: i64,
 }
@@ -130,45 +115,30 @@ struct Filed {
 impl Filed {
     fn new(events: &Events, sensor: Sensor, parallel: bool) -> Result<Filed> {
         let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
-        let new_part = || Part {
-            buckets: (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect(),
-            slices: Vec::new(),
-            last: i64::MIN,
-        };
-        let parts = over_slices(events.len(), parallel, new_part, |part, begin, end| {
-            part.slices.push((begin, part.buckets.iter().map(|b| b.0.len()).collect()));
-            let slice = events.slice(begin, end);
-            let slice_last = for_each_timed_key(&slice, &slice.times()?, sensor, |key, t| {
-                let (keys, times) = &mut part.buckets[key / BAND_KEYS];
+        let parts = if parallel { 2 * rayon::current_num_threads() } else { 1 };
+        let parts = over_fixed_slices(events.len(), parts, |begin, end| {
+            let mut local: Vec<(Vec<u16>, Vec<i64>)> = (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect();
+            let part = events.slice(begin, end);
+            let last = for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
+                let (keys, times) = &mut local[key / BAND_KEYS];
                 keys.push((key % BAND_KEYS) as u16);
                 times.push(t);
             })?;
-            part.last = part.last.max(slice_last);
-            Ok(())
+            Ok((local, last))
         })?;
-        let last = parts.iter().map(|p| p.last).max().unwrap_or(i64::MIN);
-        let mut order: Vec<_> =
-            parts.iter().enumerate().flat_map(|(p, part)| part.slices.iter().enumerate().map(move |(i, s)| (s.0, p, i))).collect();
-        order.sort_unstable();
-        Ok(Filed { parts, order, last })
+        let last = parts.iter().map(|p| p.1).max().unwrap_or(i64::MIN);
+        Ok(Filed { parts: parts.into_iter().map(|p| p.0).collect(), last })
     }
 
-    /// The in-band key and the timestamp of each event of `band`, in stream order whichever
-    /// thread filed it: the voxel grid sums floats, whose bits depend on the order.
+    /// The in-band key and the timestamp of each event of `band`, in stream order.
     fn band(&self, band: usize) -> impl Iterator<Item = (usize, i64)> + '_ {
-        self.order.iter().flat_map(move |&(_, p, i)| {
-            let part = &self.parts[p];
-            let (keys, times) = &part.buckets[band];
-            let from = part.slices[i].1[band];
-            let to = part.slices.get(i + 1).map_or(keys.len(), |next| next.1[band]);
-            keys[from..to].iter().zip(&times[from..to]).map(|(&k, &t)| (k as usize, t))
-        })
+        self.parts.iter().flat_map(move |part| part[band].0.iter().zip(&part[band].1).map(|(&k, &t)| (k as usize, t)))
     }
 }
 
 impl Drop for Filed {
     fn drop(&mut self) {
-        let (keys, times): (Vec<_>, Vec<_>) = std::mem::take(&mut self.parts).into_iter().flat_map(|p| p.buckets).unzip();
+        let (keys, times): (Vec<_>, Vec<_>) = std::mem::take(&mut self.parts).into_iter().flatten().unzip();
         KEY_BUCKETS.give(keys);
         TIME_BUCKETS.give(times);
     }
@@ -412,7 +382,7 @@ mod tests {
     #[test]
     fn filed_bands_give_their_events_in_stream_order_for_any_thread_count() {
         // The voxel grid sums each band's events in this order, and float sums change bits with
-        // the order, so it must be the stream's however the threads shared the slices.
+        // the order, so it must be the stream's however many threads filed them.
         let sensor = Sensor::new(300, 250).unwrap();
         let n = 700_000;
         let ev: Vec<_> = (0..n).map(|i| ((i * 7 % 300) as u16, (i * 11 % 250) as u16, i as i64, (i % 3) as i8 - 1)).collect();
