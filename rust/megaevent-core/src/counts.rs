@@ -42,11 +42,11 @@ const SLICE_EVENTS: usize = 1 << 16;
 
 /// Pass 1 of a banded scatter: `file(&mut part, begin, end)` over slices of a stream of `n`
 /// events, dealt out in order to whichever thread of the pool comes free, each thread filing
-/// into its own part made by `part()`. Fixed halves would leave one thread idle while the other
+/// into its own part made by `part()`. Fixed slices would leave one thread idle while the other
 /// finishes: a worker woken from sleep joins 0.1 to 1 ms late on this VM, and one vCPU often
 /// runs slower than the other. Gives the parts of the threads that took a slice; an error is the
 /// one at the stream's first bad event, whatever the timing, with the event's own index.
-pub(crate) fn over_slices<T: Send>(
+fn over_slices<T: Send>(
     n: usize,
     parallel: bool,
     part: impl Fn() -> T + Sync,
@@ -60,10 +60,10 @@ pub(crate) fn over_slices<T: Send>(
         return Ok(vec![one]);
     }
     let next = AtomicUsize::new(0);
-    // The first slice that failed so far: a thread takes no slice after it, but every slice
-    // before it is still filed, so the error kept is the stream's first.
-    let first_bad = AtomicUsize::new(usize::MAX);
+    // The failed slice with the lowest index so far, and its error: a thread takes no slice
+    // after it, but every slice before it is still filed, so the error kept is the stream's first.
     let failure: Mutex<Option<(usize, crate::Error)>> = Mutex::new(None);
+    let failed_before = |s: usize| failure.lock().unwrap_or_else(|e| e.into_inner()).as_ref().is_some_and(|(k, _)| *k < s);
     let parts: Vec<Option<T>> = (0..threads)
         .into_par_iter()
         .with_max_len(1)
@@ -71,12 +71,11 @@ pub(crate) fn over_slices<T: Send>(
             let mut mine = None;
             loop {
                 let s = next.fetch_add(1, Ordering::Relaxed);
-                if s >= slices || s > first_bad.load(Ordering::Relaxed) {
+                if s >= slices || failed_before(s) {
                     break mine;
                 }
                 let (begin, end) = (s * SLICE_EVENTS, ((s + 1) * SLICE_EVENTS).min(n));
                 if let Err(e) = file(mine.get_or_insert_with(&part), begin, end) {
-                    first_bad.fetch_min(s, Ordering::Relaxed);
                     let mut kept = failure.lock().unwrap_or_else(|e| e.into_inner());
                     if kept.as_ref().is_none_or(|(k, _)| s < *k) {
                         *kept = Some((s, offset_index(e, begin)));
