@@ -2,6 +2,7 @@
 
 use crate::column::{Events, Sensor};
 use crate::error::Result;
+use crate::filing::Filing;
 use crate::keys::for_each_keys;
 use crate::percentile::{pair_marginals, CountHist};
 use crate::pool::Pool;
@@ -218,7 +219,7 @@ impl Counts {
         let bands = self.data.len().div_ceil(BAND_KEYS);
         let new_part = || -> Vec<Vec<u16>> { (0..bands).map(|_| KEY_BUCKETS.take()).collect() };
         let buckets = over_slices(n, threads > 1, new_part, |local, begin, end| {
-            let mut cursors = vec![std::ptr::null_mut(); bands];
+            let mut cursors = Vec::with_capacity(bands);
             for_each_keys(&events.slice(begin, end), sensor, |keys| file_keys(local, &mut cursors, keys))
         })?;
         let replay = |(band, plane): (usize, &mut [u16])| -> (Vec<usize>, CountHist, CountHist) {
@@ -336,42 +337,13 @@ impl Counts {
 }
 
 /// Appends each key's offset within its band (`BAND_KEYS` = 2^16 fits a u16) to the band's
-/// bucket. Raw cursors rather than `push`: a push reloads and stores its Vec's length, and the
-/// next key of the same band waits on that store. Each write also prefetches its bucket 512 B
-/// ahead, since the bucket lines are cold and a store that misses stalls the stores behind it
-/// (filing precomputed keys took 2.4 ns a key with `push` here, 1.05 ns like this).
-fn file_keys(buckets: &mut [Vec<u16>], cursors: &mut [*mut u16], keys: &[u32]) {
-    for (bucket, cursor) in buckets.iter_mut().zip(cursors.iter_mut()) {
-        bucket.reserve(keys.len());
-        *cursor = bucket.spare_capacity_mut().as_mut_ptr().cast();
-    }
+/// bucket.
+fn file_keys(buckets: &mut [Vec<u16>], cursors: &mut Vec<*mut u16>, keys: &[u32]) {
+    let mut filing = Filing::open(buckets, cursors, keys.len());
     for &key in keys {
-        let cursor = &mut cursors[key as usize / BAND_KEYS];
-        // SAFETY: every bucket has room for `keys.len()` more keys (reserved above), and each
-        // key moves one cursor by one.
-        unsafe {
-            cursor.write((key as usize % BAND_KEYS) as u16);
-            prefetch_line(cursor.wrapping_add(256));
-            *cursor = cursor.add(1);
-        }
+        // SAFETY: a chunk of keys puts at most `keys.len()` into any bucket.
+        unsafe { filing.put(key as usize / BAND_KEYS, (key as usize % BAND_KEYS) as u16) };
     }
-    for (bucket, &cursor) in buckets.iter_mut().zip(cursors.iter()) {
-        // SAFETY: the keys up to the cursor were written above, within the reserved capacity.
-        unsafe { bucket.set_len(cursor.offset_from(bucket.as_ptr()) as usize) };
-    }
-}
-
-/// Asks for the cache line at `at` ahead of a write to it; a hint that never faults, whatever
-/// the address (a write-intent prefetchw measured the same here).
-#[inline(always)]
-fn prefetch_line(at: *mut u16) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: a prefetch reads nothing architecturally; SSE is part of x86_64.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at as *const i8)
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = at;
 }
 
 /// Increments a count modulo 2^16, noting `key` when it wraps (a branch that is never taken

@@ -9,6 +9,7 @@ pub mod column;
 pub mod convert;
 pub mod counts;
 pub mod error;
+mod filing;
 pub mod i2e;
 pub mod imaging;
 mod keys;

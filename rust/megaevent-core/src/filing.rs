@@ -1,0 +1,64 @@
+//! Filing items into the buckets of their bands, pass 1 of every banded scatter.
+
+/// Raw write cursors into the spare room of a set of buckets, one chunk of items at a time.
+/// Cursors rather than `push`: a push reloads and stores its Vec's length, and the next item of
+/// the same bucket waits on that store. Each write also prefetches its bucket 512 B ahead, since
+/// the bucket lines are cold and a store that misses stalls the stores behind it (filing
+/// precomputed keys took 2.4 ns a key with `push` here, 1.05 ns like this). The buckets' lengths
+/// are set on drop.
+pub(crate) struct Filing<'a, T> {
+    buckets: &'a mut [Vec<T>],
+    cursors: &'a mut [*mut T],
+}
+
+impl<'a, T> Filing<'a, T> {
+    /// Makes room for `room` more items in every bucket; `cursors` is scratch kept by the caller.
+    pub(crate) fn open(buckets: &'a mut [Vec<T>], cursors: &'a mut Vec<*mut T>, room: usize) -> Self {
+        cursors.clear();
+        cursors.extend(buckets.iter_mut().map(|bucket| {
+            bucket.reserve(room);
+            bucket.spare_capacity_mut().as_mut_ptr().cast::<T>()
+        }));
+        Filing { buckets, cursors: cursors.as_mut_slice() }
+    }
+
+    /// Appends `item` to bucket `b`.
+    ///
+    /// # Safety
+    /// At most `room` items (of [`Filing::open`]) go into each bucket.
+    #[inline(always)]
+    pub(crate) unsafe fn put(&mut self, b: usize, item: T) {
+        let slot = &mut self.cursors[b];
+        // Read once: the write below could alias the slot as far as the compiler knows, which
+        // would cost a reload per item.
+        let at = *slot;
+        // SAFETY: the caller keeps within the room reserved in `open`.
+        unsafe {
+            at.write(item);
+            prefetch_line(at.wrapping_byte_add(512).cast());
+            *slot = at.add(1);
+        }
+    }
+}
+
+impl<T> Drop for Filing<'_, T> {
+    fn drop(&mut self) {
+        for (bucket, &cursor) in self.buckets.iter_mut().zip(self.cursors.iter()) {
+            // SAFETY: the items up to the cursor were written by `put`, within the reserved room.
+            unsafe { bucket.set_len(cursor.offset_from(bucket.as_ptr()) as usize) };
+        }
+    }
+}
+
+/// Asks for the cache line at `at` ahead of a write to it; a hint that never faults, whatever
+/// the address (a write-intent prefetchw measured the same here).
+#[inline(always)]
+fn prefetch_line(at: *const i8) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing architecturally; SSE is part of x86_64.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = at;
+}
