@@ -6,6 +6,7 @@
 use crate::column::{Column, Events, Sensor, CHUNK};
 use crate::counts::{is_sparse, over_fixed_slices, reset_keys, KEY_BUCKETS};
 use crate::error::Result;
+use crate::filing::Filing;
 use crate::keys::for_each_keys;
 use crate::pool::Pool;
 use rayon::prelude::*;
@@ -86,16 +87,24 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
 /// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order; gives the largest
 /// timestamp (`i64::MIN` for no event).
 fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<i64> {
+    let mut last = i64::MIN;
+    for_each_timed_chunk(events, t, sensor, |keys, ts| {
+        last = fold_span(ts, (i64::MAX, last)).1;
+        keys.iter().zip(ts).for_each(|(&key, &t)| f(key as usize, t));
+    })?;
+    Ok(last)
+}
+
+/// Calls `f(keys, ts)` with the keys and the timestamps of each chunk of the stream, in order.
+fn for_each_timed_chunk(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(&[u32], &[i64])) -> Result<()> {
     let mut ts = [0i64; CHUNK];
-    let (mut start, mut last) = (0, i64::MIN);
+    let mut start = 0;
     for_each_keys(events, sensor, |keys| {
         let ts = &mut ts[..keys.len()];
         t.fill(start, ts);
-        last = ts.iter().fold(last, |a, &b| a.max(b));
-        keys.iter().zip(ts.iter()).for_each(|(&key, &t)| f(key as usize, t));
+        f(keys, ts);
         start += keys.len();
-    })?;
-    Ok(last)
+    })
 }
 
 /// Whether a stream scatters band by band (see [`BANDED_MIN_EVENTS`]).
@@ -103,12 +112,17 @@ fn banded(events: &Events, sensor: Sensor) -> bool {
     events.len() >= BANDED_MIN_EVENTS && 2 * sensor.pixels() > BAND_KEYS
 }
 
+/// One bucket per band.
+type Bands<T> = Vec<Vec<T>>;
+
 /// Pass 1 of a banded scatter: each event's in-band key and timestamp, filed in the buckets of
 /// its band of [`BAND_KEYS`] (parallel over slices of the stream), `[part][band]`. The buckets go
 /// back to their pools on drop.
 struct Filed {
-    parts: Vec<Vec<(Vec<u16>, Vec<i64>)>>,
-    /// The largest timestamp filed.
+    parts: Vec<(Bands<u16>, Bands<i64>)>,
+    /// The smallest and the largest timestamp filed, found in the same pass: the voxel grid's
+    /// time span, without a pass of its own over every record.
+    first: i64,
     last: i64,
 }
 
@@ -117,30 +131,43 @@ impl Filed {
         let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
         let parts = if parallel { 2 * rayon::current_num_threads() } else { 1 };
         let parts = over_fixed_slices(events.len(), parts, |begin, end| {
-            let mut local: Vec<(Vec<u16>, Vec<i64>)> = (0..bands).map(|_| (KEY_BUCKETS.take(), TIME_BUCKETS.take())).collect();
+            let mut keys: Bands<u16> = (0..bands).map(|_| KEY_BUCKETS.take()).collect();
+            let mut times: Bands<i64> = (0..bands).map(|_| TIME_BUCKETS.take()).collect();
+            let (mut key_cursors, mut time_cursors) = (Vec::with_capacity(bands), Vec::with_capacity(bands));
+            let mut span = (i64::MAX, i64::MIN);
             let part = events.slice(begin, end);
-            let last = for_each_timed_key(&part, &part.times()?, sensor, |key, t| {
-                let (keys, times) = &mut local[key / BAND_KEYS];
-                keys.push((key % BAND_KEYS) as u16);
-                times.push(t);
+            for_each_timed_chunk(&part, &part.times()?, sensor, |chunk_keys, ts| {
+                span = fold_span(ts, span);
+                let mut keys = Filing::open(&mut keys, &mut key_cursors, ts.len());
+                let mut times = Filing::open(&mut times, &mut time_cursors, ts.len());
+                for (&key, &t) in chunk_keys.iter().zip(ts) {
+                    let band = key as usize / BAND_KEYS;
+                    // SAFETY: a chunk puts at most its length into any bucket.
+                    unsafe {
+                        keys.put(band, (key as usize % BAND_KEYS) as u16);
+                        times.put(band, t);
+                    }
+                }
             })?;
-            Ok((local, last))
+            Ok(((keys, times), span))
         })?;
-        let last = parts.iter().map(|p| p.1).max().unwrap_or(i64::MIN);
-        Ok(Filed { parts: parts.into_iter().map(|p| p.0).collect(), last })
+        let (first, last) = parts.iter().fold((i64::MAX, i64::MIN), |(a, b), p| (a.min(p.1 .0), b.max(p.1 .1)));
+        Ok(Filed { parts: parts.into_iter().map(|p| p.0).collect(), first, last })
     }
 
-    /// The in-band key and the timestamp of each event of `band`, in stream order.
-    fn band(&self, band: usize) -> impl Iterator<Item = (usize, i64)> + '_ {
-        self.parts.iter().flat_map(move |part| part[band].0.iter().zip(&part[band].1).map(|(&k, &t)| (k as usize, t)))
+    /// The in-band keys and the timestamps of the events of `band`, slice by slice of the stream,
+    /// in stream order (a loop per slice, tighter than one flattened iterator).
+    fn band(&self, band: usize) -> impl Iterator<Item = (&[u16], &[i64])> + '_ {
+        self.parts.iter().map(move |(keys, times)| (&keys[band][..], &times[band][..]))
     }
 }
 
 impl Drop for Filed {
     fn drop(&mut self) {
-        let (keys, times): (Vec<_>, Vec<_>) = std::mem::take(&mut self.parts).into_iter().flatten().unzip();
-        KEY_BUCKETS.give(keys);
-        TIME_BUCKETS.give(times);
+        for (keys, times) in std::mem::take(&mut self.parts) {
+            KEY_BUCKETS.give(keys);
+            TIME_BUCKETS.give(times);
+        }
     }
 }
 
@@ -151,8 +178,10 @@ fn latest_banded(events: &Events, sensor: Sensor, latest: &mut [i64], parallel: 
     let filed = Filed::new(events, sensor, parallel)?;
     let replay = |(band, slots): (usize, &mut [i64])| {
         slots.fill(i64::MIN);
-        for (k, t) in filed.band(band) {
-            slots[k] = slots[k].max(t);
+        for (keys, times) in filed.band(band) {
+            for (&k, &t) in keys.iter().zip(times) {
+                slots[k as usize] = slots[k as usize].max(t);
+            }
         }
     };
     if parallel {
@@ -291,6 +320,77 @@ impl ExpTable {
     }
 }
 
+/// Spreads an event bilinearly over the two time bins nearest its place between the first and
+/// the last timestamp.
+struct Spread {
+    t0: i64,
+    scale: f64,
+    bins: usize,
+    /// Whether the span fits an i64, as for any real recording: then a time converts to f64 as
+    /// an i64, one instruction instead of the u64 sequence (the same value, so the same bits).
+    narrow: bool,
+}
+
+impl Spread {
+    fn new(t0: i64, t1: i64, bins: usize) -> Self {
+        // Differences of values in [t0, t1] are exact as u64, whatever the signs.
+        let span = t1.wrapping_sub(t0) as u64;
+        let scale = (bins - 1) as f64 / if t1 > t0 { span as f64 } else { 1.0 };
+        Spread { t0, scale, bins, narrow: span <= i64::MAX as u64 }
+    }
+
+    /// Adds the event of `key` at `t` to its two nearest bins of `sums`, where bin `b` of the
+    /// event's pixel sits at `base + b * stride`.
+    #[inline(always)]
+    fn add(&self, sums: &mut [f64], key: usize, t: i64, base: usize, stride: usize) {
+        let pol = if key.is_multiple_of(2) { 1.0 } else { -1.0 };
+        let dt = t.wrapping_sub(self.t0) as u64;
+        let tn = if self.narrow { dt as i64 as f64 } else { dt as f64 } * self.scale;
+        // 0 <= tn <= bins - 1, so truncation is the floor (and needs no libm call without SSE4.1).
+        let lo = tn as i64;
+        let frac = tn - lo as f64;
+        let lo = lo as usize;
+        sums[base + lo * stride] += pol * (1.0 - frac);
+        if lo + 1 < self.bins {
+            sums[base + (lo + 1) * stride] += pol * frac;
+        }
+    }
+}
+
+/// The smallest and the largest value of a column of timestamps.
+fn time_span(t: &Column) -> (i64, i64) {
+    let mut ts = [0i64; CHUNK];
+    let mut span = (i64::MAX, i64::MIN);
+    for start in (0..t.len()).step_by(CHUNK) {
+        let ts = &mut ts[..CHUNK.min(t.len() - start)];
+        t.fill(start, ts);
+        span = fold_span(ts, span);
+    }
+    span
+}
+
+/// The smallest and the largest of `ts` and of `(lo, hi)`. Comparisons of i64 vectorise from
+/// AVX2 on; SSE2, the baseline, emulates them in a dozen instructions (a fifth of the filing of
+/// a dense voxel grid here), so the loop runs as AVX2 where the CPU has it.
+fn fold_span(ts: &[i64], span: (i64, i64)) -> (i64, i64) {
+    #[inline(always)]
+    fn fold(ts: &[i64], (lo, hi): (i64, i64)) -> (i64, i64) {
+        (ts.iter().fold(lo, |a, &b| a.min(b)), ts.iter().fold(hi, |a, &b| a.max(b)))
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        fn fold_avx2(ts: &[i64], span: (i64, i64)) -> (i64, i64) {
+            fold(ts, span)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { fold_avx2(ts, span) };
+        }
+    }
+    fold(ts, span)
+}
+
 /// Polarity-signed counts spread bilinearly over `bins` time bins from the first to the last
 /// event. Sums in float64, in stream order, and rounds once, so a busy pixel's value does not
 /// drift with event order or with the path taken.
@@ -300,34 +400,12 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
         out.fill(0.0);
         return Ok(());
     }
-    let mut ts = [0i64; CHUNK];
-    let (mut t0, mut t1) = (i64::MAX, i64::MIN);
-    for start in (0..t.len()).step_by(CHUNK) {
-        let ts = &mut ts[..CHUNK.min(t.len() - start)];
-        t.fill(start, ts);
-        t0 = ts.iter().fold(t0, |m, &v| m.min(v));
-        t1 = ts.iter().fold(t1, |m, &v| m.max(v));
-    }
-    // Differences of values in [t0, t1] are exact as u64, whatever the signs.
-    let span = if t1 > t0 { t1.wrapping_sub(t0) as u64 as f64 } else { 1.0 };
-    let scale = (bins - 1) as f64 / span;
-    // Adds the event of `key` at `t` to its two nearest bins of `sums`, where bin `b` of the
-    // event's pixel sits at `base + b * stride`.
-    let add = |sums: &mut [f64], key: usize, t: i64, base: usize, stride: usize| {
-        let pol = if key.is_multiple_of(2) { 1.0 } else { -1.0 };
-        // tn >= 0, so truncation is the floor (and needs no libm call without SSE4.1).
-        let tn = t.wrapping_sub(t0) as u64 as f64 * scale;
-        let lo = tn as usize;
-        let frac = tn - lo as f64;
-        sums[base + lo * stride] += pol * (1.0 - frac);
-        if lo + 1 < bins {
-            sums[base + (lo + 1) * stride] += pol * frac;
-        }
-    };
     let px = sensor.pixels();
     if is_sparse(events.len(), 2 * px) {
         // A quiet window: its events sorted by pixel (stably, so each pixel still sums in stream
         // order), summed pixel by pixel, instead of zeroing and converting a whole f64 grid.
+        let (t0, t1) = time_span(&t);
+        let spread = Spread::new(t0, t1, bins);
         let mut hits = Vec::with_capacity(events.len());
         for_each_timed_key(events, &t, sensor, |key, t| hits.push((key, t)))?;
         hits.sort_by_key(|&(key, _)| key / 2);
@@ -336,7 +414,7 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
         for run in hits.chunk_by(|a, b| a.0 / 2 == b.0 / 2) {
             bin_sums.fill(0.0);
             for &(key, t) in run {
-                add(&mut bin_sums, key, t, 0, 1);
+                spread.add(&mut bin_sums, key, t, 0, 1);
             }
             for (bin, &sum) in bin_sums.iter().enumerate() {
                 out[bin * px + run[0].0 / 2] = sum as f32;
@@ -349,11 +427,14 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
         // land, instead of each event missing the caches twice over a 37 MB grid. They are
         // pixel-major, so an event's two bins share a cache line.
         let filed = Filed::new(events, sensor, parallel)?;
+        let spread = Spread::new(filed.first, filed.last, bins);
         for_each_block(out, px, BAND_KEYS / 2, parallel, |first, planes| {
             let n = planes[0].len();
             let mut sums = vec![0f64; bins * n];
-            for (k, t) in filed.band(first / (BAND_KEYS / 2)) {
-                add(&mut sums, k, t, k / 2 * bins, 1);
+            for (keys, times) in filed.band(first / (BAND_KEYS / 2)) {
+                for (&k, &t) in keys.iter().zip(times) {
+                    spread.add(&mut sums, k as usize, t, k as usize / 2 * bins, 1);
+                }
             }
             for (bin, plane) in planes.iter_mut().enumerate() {
                 plane.iter_mut().zip(sums[bin..].iter().step_by(bins)).for_each(|(o, &s)| *o = s as f32);
@@ -361,9 +442,11 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
         });
         return Ok(());
     }
+    let (t0, t1) = time_span(&t);
+    let spread = Spread::new(t0, t1, bins);
     sums.clear();
     sums.resize(out.len(), 0.0);
-    for_each_timed_key(events, &t, sensor, |key, t| add(sums, key, t, key / 2, px))?;
+    for_each_timed_key(events, &t, sensor, |key, t| spread.add(sums, key, t, key / 2, px))?;
     let sums = &sums[..];
     for_each_block(out, px, BLOCK_PIXELS, parallel, |first, planes| {
         for (bin, plane) in planes.iter_mut().enumerate() {
@@ -380,6 +463,18 @@ mod tests {
     use crate::column::testing::Owned;
 
     #[test]
+    fn voxel_spans_past_i64_spread_times_by_their_true_distance() {
+        // From i64::MIN to i64::MAX the span only fits a u64: a time taken as an i64 difference
+        // there would be negative, off the bins. Three bins put the ends on the first and the
+        // last bin and 0, halfway, on the middle one, each with its full weight.
+        let sensor = Sensor::new(3, 1).unwrap();
+        let ev = Owned::new(&[(0, 0, i64::MIN, 1), (1, 0, 0, 1), (2, 0, i64::MAX, 0)]);
+        let mut out = vec![f32::NAN; 3 * 3];
+        voxel(&ev.events(), sensor, 3, &mut Vec::new(), &mut out, false).unwrap();
+        assert_eq!(out, [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0]);
+    }
+
+    #[test]
     fn filed_bands_give_their_events_in_stream_order_for_any_thread_count() {
         // The voxel grid sums each band's events in this order, and float sums change bits with
         // the order, so it must be the stream's however many threads filed them.
@@ -394,7 +489,7 @@ mod tests {
             let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
             let mut seen = 0;
             for band in 0..bands {
-                let times: Vec<i64> = filed.band(band).map(|(_, t)| t).collect();
+                let times: Vec<i64> = filed.band(band).flat_map(|(_, t)| t.iter().copied()).collect();
                 assert!(times.windows(2).all(|w| w[0] < w[1]), "{threads} threads, band {band}");
                 seen += times.len();
             }
