@@ -6,12 +6,12 @@
 /// the bucket lines are cold and a store that misses stalls the stores behind it (filing
 /// precomputed keys took 2.4 ns a key with `push` here, 1.05 ns like this). The buckets' lengths
 /// are set on drop.
-pub(crate) struct Filing<'a, T> {
+pub(crate) struct Filing<'a, T: Copy> {
     buckets: &'a mut [Vec<T>],
     cursors: &'a mut [*mut T],
 }
 
-impl<'a, T> Filing<'a, T> {
+impl<'a, T: Copy> Filing<'a, T> {
     /// Makes room for `room` more items in every bucket; `cursors` is scratch kept by the caller.
     pub(crate) fn open(buckets: &'a mut [Vec<T>], cursors: &'a mut Vec<*mut T>, room: usize) -> Self {
         cursors.clear();
@@ -41,7 +41,7 @@ impl<'a, T> Filing<'a, T> {
     }
 }
 
-impl<T> Drop for Filing<'_, T> {
+impl<T: Copy> Drop for Filing<'_, T> {
     fn drop(&mut self) {
         for (bucket, &cursor) in self.buckets.iter_mut().zip(self.cursors.iter()) {
             // SAFETY: the items up to the cursor were written by `put`, within the reserved room.
