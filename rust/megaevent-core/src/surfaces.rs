@@ -87,12 +87,12 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
 /// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order; gives the largest
 /// timestamp (`i64::MIN` for no event).
 fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<i64> {
-    let mut last = i64::MIN;
+    let mut span = (i64::MAX, i64::MIN);
     for_each_timed_chunk(events, t, sensor, |keys, ts| {
-        last = fold_span(ts, (i64::MAX, last)).1;
+        span = fold_span(ts, span);
         keys.iter().zip(ts).for_each(|(&key, &t)| f(key as usize, t));
     })?;
-    Ok(last)
+    Ok(span.1)
 }
 
 /// Calls `f(keys, ts)` with the keys and the timestamps of each chunk of the stream, in order.
@@ -131,15 +131,15 @@ impl Filed {
         let bands = (2 * sensor.pixels()).div_ceil(BAND_KEYS);
         let parts = if parallel { 2 * rayon::current_num_threads() } else { 1 };
         let parts = over_fixed_slices(events.len(), parts, |begin, end| {
-            let mut keys: Bands<u16> = (0..bands).map(|_| KEY_BUCKETS.take()).collect();
-            let mut times: Bands<i64> = (0..bands).map(|_| TIME_BUCKETS.take()).collect();
+            let mut key_buckets: Bands<u16> = (0..bands).map(|_| KEY_BUCKETS.take()).collect();
+            let mut time_buckets: Bands<i64> = (0..bands).map(|_| TIME_BUCKETS.take()).collect();
             let (mut key_cursors, mut time_cursors) = (Vec::with_capacity(bands), Vec::with_capacity(bands));
             let mut span = (i64::MAX, i64::MIN);
             let part = events.slice(begin, end);
             for_each_timed_chunk(&part, &part.times()?, sensor, |chunk_keys, ts| {
                 span = fold_span(ts, span);
-                let mut keys = Filing::open(&mut keys, &mut key_cursors, ts.len());
-                let mut times = Filing::open(&mut times, &mut time_cursors, ts.len());
+                let mut keys = Filing::open(&mut key_buckets, &mut key_cursors, ts.len());
+                let mut times = Filing::open(&mut time_buckets, &mut time_cursors, ts.len());
                 for (&key, &t) in chunk_keys.iter().zip(ts) {
                     let band = key as usize / BAND_KEYS;
                     // SAFETY: a chunk puts at most its length into any bucket.
@@ -149,9 +149,9 @@ impl Filed {
                     }
                 }
             })?;
-            Ok(((keys, times), span))
+            Ok(((key_buckets, time_buckets), span))
         })?;
-        let (first, last) = parts.iter().fold((i64::MAX, i64::MIN), |(a, b), p| (a.min(p.1 .0), b.max(p.1 .1)));
+        let (first, last) = parts.iter().fold((i64::MAX, i64::MIN), |(a, b), (_, (lo, hi))| (a.min(*lo), b.max(*hi)));
         Ok(Filed { parts: parts.into_iter().map(|p| p.0).collect(), first, last })
     }
 
