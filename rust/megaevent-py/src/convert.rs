@@ -2,6 +2,7 @@
 //! without the GIL, on a thread pool of the requested size.
 
 use crate::error::{CoreError, PyCoreResult};
+use crate::threads;
 use megaevent_core::convert::{self, Job, Options, Outcome, Output, STAGES};
 use megaevent_core::i2e::Variant;
 use megaevent_core::imaging::png::{self as png, Level, Pixels};
@@ -10,10 +11,9 @@ use megaevent_core::{Error, Representation};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::Arc;
 
 /// A flag the driver sets (from Ctrl-C) to stop a running batch between images.
 #[pyclass(frozen, module = "megaevent._core")]
@@ -104,24 +104,6 @@ impl ConvertOptions {
     }
 }
 
-/// One pool per worker count, built on first use and kept (building a pool per batch would
-/// spawn threads for every chunk of a long conversion).
-fn pool(workers: usize) -> PyCoreResult<Arc<rayon::ThreadPool>> {
-    static POOLS: OnceLock<Mutex<HashMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
-    let mut pools = POOLS.get_or_init(Default::default).lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(p) = pools.get(&workers) {
-        return Ok(p.clone());
-    }
-    let p = rayon::ThreadPoolBuilder::new()
-        .num_threads(workers)
-        .thread_name(|i| format!("megaevent-convert-{i}"))
-        .build()
-        .map_err(|e| Error::invalid(format!("cannot start {workers} worker threads: {e}")))?;
-    let p = Arc::new(p);
-    pools.insert(workers, p.clone());
-    Ok(p)
-}
-
 /// The per-job result columns of [`convert_batch`].
 type BatchResult<'py> =
     (Bound<'py, PyArray1<u8>>, Bound<'py, PyArray1<i64>>, Vec<Option<String>>, Bound<'py, PyUntypedArray>, Bound<'py, PyUntypedArray>);
@@ -152,13 +134,12 @@ pub fn convert_batch<'py>(
     let jobs: Vec<Job> = sources.into_iter().zip(outputs).zip(indices).map(|((src, dst), index)| Job { src, dst, index }).collect();
     let flag = cancel.map(|c| c.0.clone()).unwrap_or_default();
     let opts = options.0;
-    let pool = if workers == 0 { None } else { Some(pool(workers)?) };
-    let reports = py
-        .detach(|| match &pool {
-            Some(p) => p.install(|| convert::convert_batch(&jobs, &opts, &flag)),
-            None => convert::convert_batch(&jobs, &opts, &flag),
-        })
-        .map_err(CoreError)?;
+    let pool = if workers == 0 { None } else { Some(threads::sized(workers).map_err(CoreError)?) };
+    let reports = threads::detach(py, || match &pool {
+        Some(p) => p.install(|| convert::convert_batch(&jobs, &opts, &flag)),
+        None => convert::convert_batch(&jobs, &opts, &flag),
+    })
+    .map_err(CoreError)?;
     let n = reports.len();
     let mut status = Vec::with_capacity(n);
     let mut events = Vec::with_capacity(n);
@@ -209,7 +190,7 @@ fn rgb_array<'py>(py: Python<'py>, img: RgbImage) -> PyResult<Bound<'py, PyUntyp
 #[pyfunction]
 pub fn decode_image<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyUntypedArray>> {
     let mut img = RgbImage::default();
-    py.detach(|| imaging::decode_rgb(data, &mut img)).map_err(CoreError)?;
+    threads::detach(py, || imaging::decode_rgb(data, &mut img)).map_err(CoreError)?;
     rgb_array(py, img)
 }
 
@@ -241,7 +222,7 @@ pub fn resize_image<'py>(
         let geo = Geometry::plan(src.width, src.height, Size::Exact { width, height }, crop)?;
         let filter = Filter::parse(filter)?;
         let mut out = Vec::new();
-        py.detach(|| Resizer::new().resize(&src, &geo, filter, &mut out))?;
+        threads::detach(py, || Resizer::new().resize(&src, &geo, filter, &mut out))?;
         Ok(RgbImage { width, height, data: out })
     })();
     rgb_array(py, result?)
@@ -265,13 +246,13 @@ pub fn encode_png<'py>(py: Python<'py>, image: &Bound<'py, PyUntypedArray>, comp
         let arr = ro.as_array();
         let std = arr.as_standard_layout();
         let s = std.as_slice().ok_or_else(|| CoreError(Error::invalid("image is not contiguous")))?;
-        py.detach(|| png::encode_png(Pixels::U8(s), w, h, c, level, &mut out)).map_err(CoreError)?;
+        threads::detach(py, || png::encode_png(Pixels::U8(s), w, h, c, level, &mut out)).map_err(CoreError)?;
     } else if let Ok(a) = image.as_any().cast::<numpy::PyArrayDyn<u16>>() {
         let ro = a.readonly();
         let arr = ro.as_array();
         let std = arr.as_standard_layout();
         let s = std.as_slice().ok_or_else(|| CoreError(Error::invalid("image is not contiguous")))?;
-        py.detach(|| png::encode_png(Pixels::U16(s), w, h, c, level, &mut out)).map_err(CoreError)?;
+        threads::detach(py, || png::encode_png(Pixels::U16(s), w, h, c, level, &mut out)).map_err(CoreError)?;
     } else {
         return Err(CoreError(Error::Dtype { field: "image".into(), dtype: image.dtype().to_string() }).into());
     }
@@ -291,6 +272,6 @@ pub fn encode_jpeg<'py>(py: Python<'py>, image: numpy::PyReadonlyArrayDyn<'py, u
     let arr = image.as_array();
     let std = arr.as_standard_layout();
     let s = std.as_slice().ok_or_else(|| CoreError(Error::invalid("image is not contiguous")))?;
-    let out = py.detach(|| imaging::jpeg::encode_jpeg(s, w, h, c, quality)).map_err(CoreError)?;
+    let out = threads::detach(py, || imaging::jpeg::encode_jpeg(s, w, h, c, quality)).map_err(CoreError)?;
     Ok(PyBytes::new(py, &out))
 }

@@ -3,6 +3,7 @@
 use crate::columns::{ColumnSpec, EventSpec};
 use crate::error::{CoreError, PyCoreResult};
 use crate::params::{to_numpy, RepresentationArgs};
+use crate::threads;
 use megaevent_core::noise::{noise_batch, NoiseParams};
 use megaevent_core::render::FrameMut;
 use megaevent_core::window::{windows, WindowSpec};
@@ -24,7 +25,7 @@ pub fn window_table<'py>(
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
     let col = t.column("t").map_err(crate::error::CoreError)?;
     let spec = WindowSpec { duration_us, stride_us, start_us, stop_us, keep_partial };
-    let rows = py.detach(|| windows(&col, spec)).map_err(crate::error::CoreError)?;
+    let rows = threads::detach(py, || windows(&col, spec)).map_err(crate::error::CoreError)?;
     let flat: Vec<i64> = rows.iter().flat_map(|w| [w.begin as i64, w.end as i64, w.t_start, w.t_end]).collect();
     let n = rows.len();
     Ok(PyArray1::from_vec(py, flat).reshape([n, 4])?.into_any().cast_into::<PyUntypedArray>()?)
@@ -67,7 +68,7 @@ fn filled_array<'py, T: Element + Send>(
     {
         let mut rw = array.readwrite();
         let slice = rw.as_slice_mut()?;
-        py.detach(|| fill(slice)).map_err(CoreError)?;
+        threads::detach(py, || fill(slice)).map_err(CoreError)?;
     }
     Ok(array.into_any().cast_into::<PyUntypedArray>()?)
 }
@@ -101,7 +102,7 @@ pub fn render_table<'py>(
                 Ok(Window { begin: b as usize, end: e as usize, t_start: r[2], t_end: r[3] })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let buf = py.detach(|| batch::render_windows(rep, &ev, sensor, &wins))?;
+        let buf = threads::detach(py, || batch::render_windows(rep, &ev, sensor, &wins))?;
         let mut shape = vec![wins.len()];
         shape.extend(rep.shape(sensor));
         Ok((buf, shape))
@@ -127,6 +128,6 @@ pub fn noise<'py>(
     let src = frames.as_slice().map_err(|_| crate::error::CoreError(Error::invalid("frames must be contiguous")))?;
     let params = NoiseParams { gain, dropout, spurious };
     let mut out = vec![0f32; src.len()];
-    py.detach(|| noise_batch(src, frame_len, &params, seed, first_index, &mut out)).map_err(crate::error::CoreError)?;
+    threads::detach(py, || noise_batch(src, frame_len, &params, seed, first_index, &mut out)).map_err(crate::error::CoreError)?;
     Ok(PyArray1::from_vec(py, out))
 }

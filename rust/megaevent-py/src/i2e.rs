@@ -2,6 +2,7 @@
 
 use crate::error::CoreError;
 use crate::params::{to_numpy, RepresentationArgs, VariantArgs};
+use crate::threads;
 use megaevent_core::i2e::{self, EventList, ImageBatch, Published};
 use megaevent_core::{Error, FrameBuf, Sensor};
 use numpy::{PyArray1, PyReadonlyArray4, PyReadwriteArray1, PyUntypedArray, PyUntypedArrayMethods};
@@ -41,7 +42,7 @@ pub fn i2e_kernel<'py>(
     let batch = image_batch(&images)?;
     let dst = out.as_slice_mut().map_err(|_| CoreError(Error::invalid("out must be a contiguous array")))?;
     let p = Published { ratio, training };
-    py.detach(|| i2e::published_batch(batch, &p, seed, first_index, dst)).map_err(CoreError)?;
+    threads::detach(py, || i2e::published_batch(batch, &p, seed, first_index, dst)).map_err(CoreError)?;
     Ok(())
 }
 
@@ -58,12 +59,11 @@ pub fn i2e_events<'py>(
 ) -> PyResult<PackedEvents<'py>> {
     let v = variant.build()?;
     let batch = image_batch(&images)?;
-    let (records, offsets) = py
-        .detach(|| -> Result<_, Error> {
-            let lists = i2e::events_batch(batch, &v, seed, first_index)?;
-            Ok(pack(&lists))
-        })
-        .map_err(CoreError)?;
+    let (records, offsets) = threads::detach(py, || -> Result<_, Error> {
+        let lists = i2e::events_batch(batch, &v, seed, first_index)?;
+        Ok(pack(&lists))
+    })
+    .map_err(CoreError)?;
     Ok((PyArray1::from_vec(py, records), PyArray1::from_vec(py, offsets)))
 }
 
@@ -112,7 +112,7 @@ pub fn i2e_frames<'py>(
         .checked_mul(rep.frame_len(sensor))
         .ok_or_else(|| CoreError(Error::invalid(format!("{n} frames of {height} x {width} are too large"))))?;
     let mut buf = FrameBuf::zeros(rep.dtype(), len);
-    py.detach(|| i2e::frames_batch(batch, &v, seed, first_index, rep, buf.as_mut())).map_err(CoreError)?;
+    threads::detach(py, || i2e::frames_batch(batch, &v, seed, first_index, rep, buf.as_mut())).map_err(CoreError)?;
     let mut shape = vec![n];
     shape.extend(rep.shape(sensor));
     to_numpy(py, buf, shape)

@@ -7,6 +7,7 @@ mod error;
 mod frames;
 mod i2e;
 mod params;
+mod threads;
 
 use pyo3::prelude::*;
 
