@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import reference as ref
-from megaevent import _core, frames, noise
+from megaevent import _core, frames, i2e, noise
 from megaevent.convert import Settings, convert
 from megaevent.events import make_events
 from megaevent.samples import scene
@@ -35,11 +35,14 @@ def stream(seed: int = 0) -> np.ndarray:
 def render_all(seed: int) -> list:
     ev = stream(seed)
     windows = frames.render_windows(ev, SENSOR, 50_000)
+    images = np.stack([scene(seed + i, 120, 160) for i in range(8)])
     return [
         frames.accumulate(ev, SENSOR),
         frames.render_windows(ev, SENSOR, 50_000, representation="voxel"),
         windows,
         noise.inject_noise(windows, "paper", seed=3),
+        i2e.kernel(images, seed=4),
+        i2e.to_frames(images, variant="saccade", seed=5),
     ]
 
 
