@@ -356,8 +356,8 @@ fn bump(c: &mut u16, key: usize, wraps: &mut Vec<usize>) {
     }
 }
 
-/// Filed keys, kept between calls.
-pub(crate) static KEY_BUCKETS: Pool<u16> = Pool::new();
+/// Filed keys, kept between calls: enough for frames of up to 16 Mi events.
+pub(crate) static KEY_BUCKETS: Pool<u16> = Pool::new(32 << 20);
 
 /// Re-bases the event index of an out-of-bounds error found in a slice of the stream.
 pub(crate) fn offset_index(e: crate::Error, offset: usize) -> crate::Error {

@@ -24,8 +24,8 @@ const BANDED_MIN_EVENTS: usize = 1 << 18;
 /// fits a u16.
 const BAND_KEYS: usize = 1 << 16;
 
-/// Timestamps filed with their keys, kept between calls.
-static TIME_BUCKETS: Pool<i64> = Pool::new();
+/// Timestamps filed with their keys, kept between calls, for as many events as `KEY_BUCKETS`.
+static TIME_BUCKETS: Pool<i64> = Pool::new(128 << 20);
 
 /// Latest timestamp per key `2 * pixel + is_off`, `i64::MIN` where no event fell (the maximum,
 /// so the order of the events does not matter).
