@@ -94,12 +94,12 @@ mod tests {
         pool.give((0..10).map(|_| Vec::with_capacity(200)));
         // Two 400-byte buffers fit 1000 bytes, a third does not.
         assert_eq!(pool.kept_bytes(), 800);
-        let big = pool.take();
-        assert!(big.is_empty() && big.capacity() >= 200);
-        assert_eq!(pool.kept_bytes(), 800 - big.capacity() * 2);
+        let taken = pool.take();
+        assert!(taken.is_empty() && taken.capacity() >= 200);
+        assert_eq!(pool.kept_bytes(), 800 - taken.capacity() * 2);
         pool.give([Vec::with_capacity(10_000)]);
         assert_eq!(pool.kept_bytes(), 400, "a buffer over the budget is freed, not kept");
-        pool.give([big]);
+        pool.give([taken]);
         assert_eq!(pool.kept_bytes(), 800);
     }
 
