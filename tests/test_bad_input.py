@@ -46,10 +46,17 @@ def test_unsorted_timestamps_are_rejected_for_windowing():
         frames.windows(ev)
 
 
-@pytest.mark.parametrize("size", [(0, 4), (4, 0), (-1, 3), (3,), "ab"])
+@pytest.mark.parametrize("size", [(0, 4), (4, 0), (-1, 3), (3,), "ab", (4, 4, 3), (4, 4, 2, 1), (4, 4, 0)])
 def test_bad_sensor_size(size):
     with pytest.raises(ValueError, match="sensor"):
         frames.accumulate(EV, size)
+
+
+@pytest.mark.parametrize("polarities", [1, 2])
+def test_tonic_sensor_size_with_polarities_renders_like_width_and_height(polarities):
+    for rep in frames.REPRESENTATIONS:
+        np.testing.assert_array_equal(frames.render(EV, (4, 4, polarities), rep), frames.render(EV, (4, 4), rep))
+    np.testing.assert_array_equal(frames.render_windows(EV, (4, 4, polarities), 10), frames.render_windows(EV, (4, 4), 10))
 
 
 def test_missing_field_and_mismatched_lengths():

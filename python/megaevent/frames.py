@@ -1,6 +1,7 @@
 """Event frames: the representations of brief §3, rendered by the Rust core.
 
-``sensor_size`` is ``(width, height)`` as in tonic. Events are a structured array (or a mapping)
+``sensor_size`` is ``(width, height)``; tonic's ``(width, height, polarities)`` is accepted too,
+with 1 or 2 polarities (frames always tell ON from OFF). Events are a structured array (or a mapping)
 with fields ``x, y, t, p``; ``p > 0`` is ON, so bool, 0/1 and -1/+1 polarities all work.
 Events off the sensor raise ``ValueError`` naming the event; nothing is silently dropped.
 
@@ -28,9 +29,14 @@ DEFAULTS = dict(percentile=99.0, max_window_ms=30.0, bins=5, tau_us=5_000.0)
 
 def _sensor(sensor_size: Sequence[int]) -> Tuple[int, int]:
     try:
-        width, height = (int(v) for v in sensor_size)
+        dims = [int(v) for v in sensor_size]
     except (TypeError, ValueError):
-        raise ValueError(f"sensor_size must be (width, height), got {sensor_size!r}") from None
+        dims = []
+    if len(dims) == 3 and dims[2] in (1, 2):
+        dims = dims[:2]  # tonic's (W, H, P)
+    if len(dims) != 2:
+        raise ValueError(f"sensor_size must be (width, height) or tonic's (width, height, 2), got {sensor_size!r}")
+    width, height = dims
     if width <= 0 or height <= 0:
         raise ValueError(f"sensor_size must be positive, got {width} x {height}")
     return width, height
