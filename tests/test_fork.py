@@ -120,3 +120,23 @@ def test_the_parent_keeps_its_own_pool_after_forking():
     before = frames.accumulate(stream(3), SENSOR)
     in_forked_child(os.getpid)
     np.testing.assert_array_equal(frames.accumulate(stream(3), SENSOR), before)
+
+
+class _Frames:
+    """A map-style dataset that renders each item in the DataLoader's worker processes."""
+
+    def __len__(self) -> int:
+        return 4
+
+    def __getitem__(self, i: int):
+        return frames.accumulate(stream(10 + i), SENSOR)
+
+
+def test_torch_dataloader_workers_forked_after_the_parent_rendered():
+    torch_data = pytest.importorskip("torch.utils.data")
+    mine = np.stack([_Frames()[i] for i in range(4)])  # the parent renders first
+    loader = torch_data.DataLoader(_Frames(), batch_size=2, num_workers=2, multiprocessing_context="fork", timeout=60)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        theirs = np.concatenate([batch.numpy() for batch in loader])
+    np.testing.assert_array_equal(theirs, mine)
