@@ -46,7 +46,7 @@ def test_unsorted_timestamps_are_rejected_for_windowing():
         frames.windows(ev)
 
 
-@pytest.mark.parametrize("size", [(0, 4), (4, 0), (-1, 3), (3,), "ab", (4, 4, 3), (4, 4, 2, 1), (4, 4, 0)])
+@pytest.mark.parametrize("size", [(0, 4), (4, 0), (-1, 3), (3,), "ab", (4.5, 4), (4, 4, 3), (4, 4, 2, 1), (4, 4, 0), None])
 def test_bad_sensor_size(size):
     with pytest.raises(ValueError, match="sensor"):
         frames.accumulate(EV, size)

@@ -30,12 +30,14 @@ DEFAULTS = dict(percentile=99.0, max_window_ms=30.0, bins=5, tau_us=5_000.0)
 def _sensor(sensor_size: Sequence[int]) -> Tuple[int, int]:
     try:
         dims = [int(v) for v in sensor_size]
+        if any(d != v for d, v in zip(dims, sensor_size)):
+            dims = []  # a fractional (or textual) size is an error, not a truncation
     except (TypeError, ValueError):
         dims = []
     if len(dims) == 3 and dims[2] in (1, 2):
         dims = dims[:2]  # tonic's (W, H, P)
     if len(dims) != 2:
-        raise ValueError(f"sensor_size must be (width, height) or tonic's (width, height, 2), got {sensor_size!r}")
+        raise ValueError(f"sensor_size must be whole numbers (width, height) or tonic's (width, height, 2), got {sensor_size!r}")
     width, height = dims
     if width <= 0 or height <= 0:
         raise ValueError(f"sensor_size must be positive, got {width} x {height}")
