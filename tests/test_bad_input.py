@@ -110,3 +110,17 @@ def test_noise_rejects_bad_frames_and_params():
         noise.inject_noise(np.zeros((4, 4, 3), np.uint8), "loud")
     with pytest.raises(ValueError, match="ordered"):
         noise.inject_noise(np.zeros((4, 4, 3), np.uint8), noise.NoiseParams(dropout=(0.5, 0.1)))
+
+
+@pytest.mark.parametrize("bad", [{"window_us": 50.5}, {"window_us": float("nan")}, {"stride_us": 2.5}])
+def test_fractional_window_lengths_are_refused_not_truncated(bad):
+    kwargs = {"window_us": 10, **bad}
+    with pytest.raises(ValueError, match="whole number of microseconds"):
+        frames.windows(EV, **kwargs)
+
+
+def test_a_fractional_t_end_or_bin_count_is_refused():
+    with pytest.raises(ValueError, match="t_end must be a whole number"):
+        frames.render(EV, (4, 4), "timesurface", t_end=10.5)
+    with pytest.raises(ValueError, match="bins must be a positive integer"):
+        frames.render(EV, (4, 4), "voxel", bins=float("nan"))

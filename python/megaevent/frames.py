@@ -48,9 +48,24 @@ def _representation(representation: str, percentile: float, max_window_ms: float
     """The ``(name, percentile, max_window_ms, bins, tau_us)`` tuple every binding takes."""
     if representation not in REPRESENTATIONS:
         raise ValueError(f"unknown representation {representation!r}; choose one of {REPRESENTATIONS}")
-    if isinstance(bins, bool) or int(bins) != bins or bins < 1:
+    try:
+        whole_bins = None if isinstance(bins, bool) else int(bins)
+    except (TypeError, ValueError):  # NaN, text
+        whole_bins = None
+    if whole_bins is None or whole_bins != bins or whole_bins < 1:
         raise ValueError(f"bins must be a positive integer, got {bins!r}")
-    return representation, float(percentile), float(max_window_ms), int(bins), float(tau_us)
+    return representation, float(percentile), float(max_window_ms), whole_bins, float(tau_us)
+
+
+def _whole(name: str, value) -> int:
+    """`value` as an int, refusing a fraction rather than truncating it."""
+    try:
+        whole = int(value)
+    except (TypeError, ValueError):
+        whole = None
+    if whole is None or whole != value:
+        raise ValueError(f"{name} must be a whole number of microseconds, got {value!r}")
+    return whole
 
 
 def windows(
@@ -69,7 +84,7 @@ def windows(
     """
     t = event_spec(events, need_time=True)[2]
     stride = window_us if stride_us is None else stride_us
-    return _core.window_table(t, int(window_us), int(stride), start_us, stop_us, bool(keep_partial))
+    return _core.window_table(t, _whole("window_us", window_us), _whole("stride_us", stride), start_us, stop_us, bool(keep_partial))
 
 
 def render(
@@ -93,7 +108,7 @@ def render(
     rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     width, height = _sensor(sensor_size)
     spec = event_spec(events, need_time=representation in _NEEDS_TIME)
-    return _core.render_frame(spec, width, height, rep, None if t_end is None else int(t_end))
+    return _core.render_frame(spec, width, height, rep, None if t_end is None else _whole("t_end", t_end))
 
 
 def accumulate(events: EventsLike, sensor_size: Sequence[int], percentile: float = 99.0) -> np.ndarray:
