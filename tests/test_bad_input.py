@@ -124,3 +124,21 @@ def test_a_fractional_t_end_or_bin_count_is_refused():
         frames.render(EV, (4, 4), "timesurface", t_end=10.5)
     with pytest.raises(ValueError, match="bins must be a positive integer"):
         frames.render(EV, (4, 4), "voxel", bins=float("nan"))
+
+
+def test_a_corrupt_timestamp_that_stretches_the_stream_is_an_error_not_an_abort():
+    # One timestamp 2^62 µs out: 9e13 windows of 50 ms, which used to grow a table until the
+    # allocation failed and the process aborted.
+    ev = make_events([0, 1], [0, 0], [0, 1 << 62], [1, 0])
+    with pytest.raises(ValueError, match=r"windows of 50000 µs .* do not fit in memory"):
+        frames.windows(ev, 50_000)
+    with pytest.raises(ValueError, match="do not fit in memory"):
+        frames.render_windows(ev, (4, 4), 50_000)
+
+
+def test_windows_at_the_end_of_the_int64_range_do_not_wrap():
+    top = np.iinfo(np.int64).max
+    ev = make_events([0, 1], [0, 0], [top - 10, top - 1], [1, 0])
+    np.testing.assert_array_equal(frames.windows(ev, 10), [[0, 2, top - 10, top]])
+    assert len(frames.windows(ev, 50_000)) == 0
+    np.testing.assert_array_equal(frames.windows(ev, 50_000, keep_partial=True), [[0, 2, top - 10, top]])

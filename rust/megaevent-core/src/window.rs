@@ -80,18 +80,33 @@ pub fn windows(t: &Column, spec: WindowSpec) -> Result<Vec<Window>> {
         (true, _, _) => return Ok(Vec::new()),
         (false, a, b) => (a.unwrap_or_else(|| t.get(0)), b.unwrap_or_else(|| t.get(t.len() - 1).saturating_add(1))),
     };
+    // Counted in i128 before any window is made: timestamps near the ends of i64 must not wrap,
+    // and a corrupt timestamp that stretches the stream must be an error, not an endless loop
+    // or an allocation that aborts the process.
+    let (start, stop, duration, stride) = (start as i128, stop as i128, spec.duration_us as i128, spec.stride_us as i128);
+    let count = if spec.keep_partial {
+        ((stop - start).max(0) + stride - 1) / stride
+    } else if stop - start >= duration {
+        (stop - start - duration) / stride + 1
+    } else {
+        0
+    };
     let mut out = Vec::new();
-    let mut k: i64 = 0;
-    loop {
-        let t_start = start + k * spec.stride_us;
-        let t_end = t_start + spec.duration_us;
-        if t_start >= stop || (!spec.keep_partial && t_end > stop) {
-            break;
-        }
-        let begin = lower_bound(t, t_start, 0);
-        let end = lower_bound(t, t_end.min(stop), begin);
+    if usize::try_from(count).map_or(true, |n| out.try_reserve_exact(n).is_err()) {
+        return Err(Error::invalid(format!(
+            "{count} windows of {duration} µs every {stride} µs over [{start}, {stop}) do not fit in memory (is a timestamp corrupt?)"
+        )));
+    }
+    let mut begin = 0;
+    for k in 0..count {
+        // t_start < stop fits i64; a partial window's end may not, and saturates.
+        let t_start = start + k * stride;
+        let t_end = (t_start + duration).min(i64::MAX as i128);
+        let (t_start, t_end) = (t_start as i64, t_end as i64);
+        // Window starts only grow, so each search starts at the last window's first event.
+        begin = lower_bound(t, t_start, begin);
+        let end = lower_bound(t, t_end.min(stop as i64), begin);
         out.push(Window { begin, end, t_start, t_end });
-        k += 1;
     }
     Ok(out)
 }
@@ -125,5 +140,31 @@ mod tests {
         let bytes = col(&[0, 10, 5]);
         let err = windows(&Column::dense(&bytes, Dtype::I64).unwrap(), WindowSpec::new(20)).unwrap_err();
         assert!(matches!(err, Error::Unsorted { index: 2, .. }));
+    }
+
+    #[test]
+    fn windows_near_the_ends_of_i64_do_not_wrap() {
+        let bytes = col(&[i64::MAX - 10, i64::MAX - 1]);
+        let t = Column::dense(&bytes, Dtype::I64).unwrap();
+        // [MAX - 10, MAX): one complete window of 10, none of 50 000 unless partial ones are kept.
+        let w = windows(&t, WindowSpec::new(10)).unwrap();
+        assert_eq!(w, vec![Window { begin: 0, end: 2, t_start: i64::MAX - 10, t_end: i64::MAX }]);
+        assert!(windows(&t, WindowSpec::new(50_000)).unwrap().is_empty());
+        let w = windows(&t, WindowSpec { keep_partial: true, ..WindowSpec::new(50_000) }).unwrap();
+        assert_eq!(w, vec![Window { begin: 0, end: 2, t_start: i64::MAX - 10, t_end: i64::MAX }]);
+        let bytes = col(&[i64::MIN, i64::MIN + 3]);
+        let w = windows(&Column::dense(&bytes, Dtype::I64).unwrap(), WindowSpec::new(2)).unwrap();
+        assert_eq!(w.iter().map(|w| (w.begin, w.end, w.t_start)).collect::<Vec<_>>(), vec![(0, 1, i64::MIN), (1, 2, i64::MIN + 2)]);
+    }
+
+    #[test]
+    fn a_stream_stretched_past_memory_is_an_error() {
+        let bytes = col(&[0, 1 << 62]);
+        let t = Column::dense(&bytes, Dtype::I64).unwrap();
+        let err = windows(&t, WindowSpec::new(50_000)).unwrap_err();
+        assert!(err.to_string().contains("do not fit in memory"), "{err}");
+        let bytes = col(&[i64::MIN, i64::MAX]);
+        let t = Column::dense(&bytes, Dtype::I64).unwrap();
+        assert!(windows(&t, WindowSpec { keep_partial: true, ..WindowSpec::new(1) }).is_err());
     }
 }
