@@ -27,12 +27,22 @@ _NEEDS_TIME = {"timesurface", "voxel", "exp_timesurface"}
 DEFAULTS = dict(percentile=99.0, max_window_ms=30.0, bins=5, tau_us=5_000.0)
 
 
+def _integer(value) -> Optional[int]:
+    """`value` as an int when it is a whole number, else None: a fraction, NaN or text is an
+    error for the caller to name, never a truncation."""
+    try:
+        whole = int(value)
+    except (TypeError, ValueError):
+        return None
+    return whole if whole == value else None
+
+
 def _sensor(sensor_size: Sequence[int]) -> Tuple[int, int]:
     try:
-        dims = [int(v) for v in sensor_size]
-        if any(d != v for d, v in zip(dims, sensor_size)):
-            dims = []  # a fractional (or textual) size is an error, not a truncation
-    except (TypeError, ValueError):
+        dims = [_integer(v) for v in sensor_size]
+    except TypeError:
+        dims = []
+    if None in dims:
         dims = []
     if len(dims) == 3 and dims[2] in (1, 2):
         dims = dims[:2]  # tonic's (W, H, P)
@@ -48,22 +58,16 @@ def _representation(representation: str, percentile: float, max_window_ms: float
     """The ``(name, percentile, max_window_ms, bins, tau_us)`` tuple every binding takes."""
     if representation not in REPRESENTATIONS:
         raise ValueError(f"unknown representation {representation!r}; choose one of {REPRESENTATIONS}")
-    try:
-        whole_bins = None if isinstance(bins, bool) else int(bins)
-    except (TypeError, ValueError):  # NaN, text
-        whole_bins = None
-    if whole_bins is None or whole_bins != bins or whole_bins < 1:
+    whole_bins = None if isinstance(bins, bool) else _integer(bins)
+    if whole_bins is None or whole_bins < 1:
         raise ValueError(f"bins must be a positive integer, got {bins!r}")
     return representation, float(percentile), float(max_window_ms), whole_bins, float(tau_us)
 
 
 def _whole(name: str, value) -> int:
     """`value` as an int, refusing a fraction rather than truncating it."""
-    try:
-        whole = int(value)
-    except (TypeError, ValueError):
-        whole = None
-    if whole is None or whole != value:
+    whole = _integer(value)
+    if whole is None:
         raise ValueError(f"{name} must be a whole number of microseconds, got {value!r}")
     return whole
 

@@ -65,7 +65,7 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
             latest_banded(events, sensor, times, parallel)?
         } else {
             times.fill(i64::MIN);
-            for_each_timed_key(events, &t, sensor, |key, t| times[key] = times[key].max(t))?
+            for_each_timed_key(events, &t, sensor, |key, t| times[key] = times[key].max(t))?.1
         };
         return Ok(());
     }
@@ -80,19 +80,19 @@ pub(crate) fn latest_into(events: &Events, sensor: Sensor, latest: &mut Latest, 
     // Kept even when an event off the sensor stopped the scatter, so the next reset stays sparse
     // (without it, the next call would reset the whole plane: slower, still exact).
     latest.touched = Some(touched);
-    latest.last = scattered?;
+    latest.last = scattered?.1;
     Ok(())
 }
 
-/// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order; gives the largest
-/// timestamp (`i64::MIN` for no event).
-fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<i64> {
+/// Calls `f(key, t)` with each event's key and timestamp `t`, in stream order; gives the smallest
+/// and the largest timestamp (`(i64::MAX, i64::MIN)` for no event).
+fn for_each_timed_key(events: &Events, t: &Column, sensor: Sensor, mut f: impl FnMut(usize, i64)) -> Result<(i64, i64)> {
     let mut span = (i64::MAX, i64::MIN);
     for_each_timed_chunk(events, t, sensor, |keys, ts| {
         span = fold_span(ts, span);
         keys.iter().zip(ts).for_each(|(&key, &t)| f(key as usize, t));
     })?;
-    Ok(span.1)
+    Ok(span)
 }
 
 /// Calls `f(keys, ts)` with the keys and the timestamps of each chunk of the stream, in order.
@@ -404,10 +404,9 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
     if is_sparse(events.len(), 2 * px) {
         // A quiet window: its events sorted by pixel (stably, so each pixel still sums in stream
         // order), summed pixel by pixel, instead of zeroing and converting a whole f64 grid.
-        let (t0, t1) = time_span(&t);
-        let spread = Spread::new(t0, t1, bins);
         let mut hits = Vec::with_capacity(events.len());
-        for_each_timed_key(events, &t, sensor, |key, t| hits.push((key, t)))?;
+        let (t0, t1) = for_each_timed_key(events, &t, sensor, |key, t| hits.push((key, t)))?;
+        let spread = Spread::new(t0, t1, bins);
         hits.sort_by_key(|&(key, _)| key / 2);
         zero(out, px, parallel);
         let mut bin_sums = vec![0f64; bins];
