@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -142,3 +145,35 @@ def test_windows_at_the_end_of_the_int64_range_do_not_wrap():
     np.testing.assert_array_equal(frames.windows(ev, 10), [[0, 2, top - 10, top]])
     assert len(frames.windows(ev, 50_000)) == 0
     np.testing.assert_array_equal(frames.windows(ev, 50_000, keep_partial=True), [[0, 2, top - 10, top]])
+
+
+# 10^13 bins of float32 on 12 pixels is 480 TB: more than any machine's address space, so the
+# allocation fails everywhere, whatever the overcommit policy.
+HUGE_BINS = 10**13
+
+
+def test_a_frame_too_large_to_allocate_is_a_memory_error_not_a_panic():
+    one = make_events([1], [2], [5], [1])
+    with pytest.raises(MemoryError, match="Unable to allocate"):
+        frames.voxel_grid(one, (4, 3), bins=HUGE_BINS)
+    # A shape whose element count overflows is refused before any allocation.
+    with pytest.raises(MemoryError, match="does not fit in memory"):
+        frames.voxel_grid(one, (4, 1), bins=2**62)
+
+
+def test_a_stack_of_frames_too_large_to_allocate_is_a_memory_error_not_an_abort():
+    # Run apart: the build before this check aborted the interpreter, which would take the test
+    # session down with it.
+    code = (
+        "from megaevent import frames, make_events\n"
+        "ev = make_events([1, 2], [1, 2], [0, 10], [1, 0])\n"
+        "for run in (lambda: frames.render_windows(ev, (4, 3), 5, 'voxel', bins=%d),\n"
+        "            lambda: frames.render_table(ev, (4, 3), frames.windows(ev, 5), 'voxel', bins=%d)):\n"
+        "    try:\n"
+        "        run()\n"
+        "    except MemoryError as e:\n"
+        "        print('MemoryError:', e)\n" % (HUGE_BINS, HUGE_BINS)
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.count("MemoryError: cannot allocate") == 2, done.stdout

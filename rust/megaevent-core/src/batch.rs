@@ -1,7 +1,7 @@
 //! Rendering every window of a stream in one call, parallel over windows.
 
 use crate::column::{Events, Sensor};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::render::{render_into, with_scratch, FrameBuf, Representation};
 use crate::window::Window;
 use rayon::prelude::*;
@@ -13,8 +13,16 @@ pub fn render_windows(rep: Representation, events: &Events, sensor: Sensor, wind
     if rep.needs_time() {
         events.times()?;
     }
-    let len = rep.frame_len(sensor);
-    let mut buf = FrameBuf::zeros(rep.dtype(), len * windows.len());
+    let len = rep.frame_len(sensor)?;
+    let total = len
+        .checked_mul(windows.len())
+        .ok_or_else(|| Error::Memory(format!("{} frames of {len} elements do not fit in memory", windows.len())))?;
+    let mut buf = FrameBuf::zeros(rep.dtype(), total).map_err(|e| match e {
+        Error::Memory(m) => {
+            Error::Memory(format!("{m} for {} frames of shape {:?} (is a timestamp corrupt?)", windows.len(), rep.shape(sensor)))
+        }
+        other => other,
+    })?;
     macro_rules! run {
         ($v:expr, $variant:ident) => {
             $v.par_chunks_mut(len.max(1)).zip(windows.par_iter()).try_for_each(|(frame, w)| {

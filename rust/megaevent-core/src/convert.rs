@@ -273,7 +273,7 @@ fn convert_one(w: &mut Worker, job: &Job, o: &Options, clock: &mut Clock) -> Res
         }
         Output::Png { representation, level } => {
             let sensor = Sensor::new(wd, h)?;
-            w.frame.resize(representation.frame_len(sensor), 0);
+            w.frame.resize(representation.frame_len(sensor)?, 0);
             let count = if o.fused {
                 let n = i2e::frame_into(rgb, h, wd, &o.variant, o.seed, job.index, representation, FrameMut::U8(&mut w.frame))?;
                 clock.lap(3);

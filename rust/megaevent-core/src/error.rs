@@ -29,6 +29,10 @@ pub enum Error {
     #[error("{0}")]
     Invalid(String),
 
+    /// A buffer too large to allocate (its size overflows, or the allocator refuses it).
+    #[error("{0}")]
+    Memory(String),
+
     /// A file that could not be read or written, or whose content is malformed.
     #[error("{path}: {message}")]
     File { path: String, message: String },

@@ -37,6 +37,16 @@ pub enum FrameDtype {
     F32,
 }
 
+impl FrameDtype {
+    /// Bytes of one element.
+    pub fn size(self) -> usize {
+        match self {
+            FrameDtype::U8 => 1,
+            FrameDtype::U32 | FrameDtype::F32 => 4,
+        }
+    }
+}
+
 /// A caller-owned output buffer for one frame.
 pub enum FrameMut<'a> {
     U8(&'a mut [u8]),
@@ -90,8 +100,13 @@ impl Representation {
         }
     }
 
-    pub fn frame_len(&self, sensor: Sensor) -> usize {
-        self.shape(sensor).iter().product()
+    /// Elements of one frame; an error when the frame could not be held in memory (a voxel grid
+    /// of a huge number of bins).
+    pub fn frame_len(&self, sensor: Sensor) -> Result<usize> {
+        let shape = self.shape(sensor);
+        let len = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+        len.filter(|&n| n.checked_mul(self.dtype().size()).is_some_and(|b| b <= isize::MAX as usize))
+            .ok_or_else(|| Error::Memory(format!("a frame of shape {shape:?} does not fit in memory")))
     }
 
     pub fn dtype(&self) -> FrameDtype {
@@ -135,7 +150,7 @@ pub fn render_into(
     parallel: bool,
 ) -> Result<()> {
     rep.validate()?;
-    let len = rep.frame_len(sensor);
+    let len = rep.frame_len(sensor)?;
     let out_len = match &out {
         FrameMut::U8(b) => b.len(),
         FrameMut::U32(b) => b.len(),
@@ -260,7 +275,9 @@ pub(crate) fn countmask_rgb(v_on: f32, v_off: f32, any: bool) -> [u8; 3] {
 
 /// Renders one window into a freshly allocated buffer (convenience for single frames).
 pub fn render(rep: Representation, events: &Events, sensor: Sensor, t_end: Option<i64>) -> Result<FrameBuf> {
-    let mut buf = FrameBuf::zeros(rep.dtype(), rep.frame_len(sensor));
+    let len = rep.frame_len(sensor)?;
+    let mut buf =
+        FrameBuf::zeros(rep.dtype(), len).map_err(|e| Error::Memory(format!("{e} for a frame of shape {:?}", rep.shape(sensor))))?;
     render_to(rep, events, sensor, t_end, buf.as_mut())?;
     Ok(buf)
 }
@@ -290,6 +307,31 @@ pub(crate) fn with_scratch<R>(sensor: Sensor, f: impl FnOnce(&mut Scratch) -> R)
     })
 }
 
+/// Element types whose all-zero bytes are the value zero.
+trait Zeroed: Copy {}
+impl Zeroed for u8 {}
+impl Zeroed for u32 {}
+impl Zeroed for f32 {}
+
+/// `vec![0; len]` that reports an allocation failure instead of aborting the process. Zeroed by
+/// the allocator, as `vec!` is: fresh pages come zeroed, so nothing is written twice.
+fn zeroed<T: Zeroed>(len: usize) -> Result<Vec<T>> {
+    let bytes = std::mem::size_of::<T>().saturating_mul(len);
+    let failed = || Error::Memory(format!("cannot allocate {:.1} GB", bytes as f64 / 1e9));
+    let layout = std::alloc::Layout::array::<T>(len).map_err(|_| failed())?;
+    if layout.size() == 0 {
+        return Ok(Vec::new());
+    }
+    // SAFETY: the layout has a non-zero size.
+    let ptr = unsafe { std::alloc::alloc_zeroed(layout) }.cast::<T>();
+    if ptr.is_null() {
+        return Err(failed());
+    }
+    // SAFETY: `ptr` comes from the global allocator with the layout of `len` elements of T, all
+    // of them initialised, since zero bytes are a valid T (`Zeroed`).
+    Ok(unsafe { Vec::from_raw_parts(ptr, len, len) })
+}
+
 /// Asks for transparent huge pages on a large, still untouched buffer, as NumPy does for its
 /// own arrays: a stack of frames is written once, and faulting it in 4 KiB at a time cost a
 /// tenth of the windowed rendering here.
@@ -317,18 +359,20 @@ pub enum FrameBuf {
 }
 
 impl FrameBuf {
-    pub fn zeros(dtype: FrameDtype, len: usize) -> Self {
+    /// A zeroed buffer of `len` elements; an error, not an abort, when memory runs out (a
+    /// corrupt timestamp can ask for a stack of frames larger than the machine).
+    pub fn zeros(dtype: FrameDtype, len: usize) -> Result<Self> {
         let buf = match dtype {
-            FrameDtype::U8 => FrameBuf::U8(vec![0; len]),
-            FrameDtype::U32 => FrameBuf::U32(vec![0; len]),
-            FrameDtype::F32 => FrameBuf::F32(vec![0.0; len]),
+            FrameDtype::U8 => FrameBuf::U8(zeroed(len)?),
+            FrameDtype::U32 => FrameBuf::U32(zeroed(len)?),
+            FrameDtype::F32 => FrameBuf::F32(zeroed(len)?),
         };
         match &buf {
             FrameBuf::U8(v) => huge_pages(v),
             FrameBuf::U32(v) => huge_pages(v),
             FrameBuf::F32(v) => huge_pages(v),
         }
-        buf
+        Ok(buf)
     }
 
     pub fn as_mut(&mut self) -> FrameMut<'_> {
@@ -411,8 +455,8 @@ mod tests {
         for ev in [vec![], vec![(0u16, 0u16, 10i64, 1i8), (x_max, y_max, 20, 0), (x_max, y_max, 30, -1), (x_max / 2, y_max / 2, 40, 1)]] {
             let owned = Owned::new(&ev);
             for rep in reps {
-                let len = rep.frame_len(sensor);
-                let mut frames = [FrameBuf::zeros(rep.dtype(), len), FrameBuf::zeros(rep.dtype(), len)];
+                let len = rep.frame_len(sensor).unwrap();
+                let mut frames = [FrameBuf::zeros(rep.dtype(), len).unwrap(), FrameBuf::zeros(rep.dtype(), len).unwrap()];
                 match &mut frames[1] {
                     FrameBuf::U8(v) => v.fill(0xAB),
                     FrameBuf::U32(v) => v.fill(0xDEAD_BEEF),

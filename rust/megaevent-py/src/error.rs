@@ -1,7 +1,7 @@
 //! The one place where core errors become Python exceptions.
 
 use megaevent_core::Error;
-use pyo3::exceptions::{PyOSError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyOSError, PyTypeError, PyValueError};
 use pyo3::PyErr;
 
 pub struct CoreError(pub Error);
@@ -18,6 +18,7 @@ impl From<CoreError> for PyErr {
         match e {
             Error::Dtype { .. } => PyTypeError::new_err(msg),
             Error::File { .. } => PyOSError::new_err(msg),
+            Error::Memory(_) => PyMemoryError::new_err(msg),
             _ => PyValueError::new_err(msg),
         }
     }

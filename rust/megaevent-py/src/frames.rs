@@ -8,8 +8,11 @@ use megaevent_core::noise::{noise_batch, NoiseParams};
 use megaevent_core::render::FrameMut;
 use megaevent_core::window::{windows, WindowSpec};
 use megaevent_core::{batch, render, Error, FrameBuf, FrameDtype, Sensor, Window};
-use numpy::{Element, PyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
+use numpy::npyffi::{self, npy_intp, PY_ARRAY_API};
+use numpy::{Element, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
+use std::ffi::c_int;
+use std::ptr;
 
 /// `(K, 4)` int64 rows of (begin, end, t_start, t_end).
 #[pyfunction]
@@ -26,7 +29,11 @@ pub fn window_table<'py>(
     let col = t.column("t").map_err(crate::error::CoreError)?;
     let spec = WindowSpec { duration_us, stride_us, start_us, stop_us, keep_partial };
     let rows = threads::detach(py, || windows(&col, spec)).map_err(crate::error::CoreError)?;
-    let flat: Vec<i64> = rows.iter().flat_map(|w| [w.begin as i64, w.end as i64, w.t_start, w.t_end]).collect();
+    let mut flat: Vec<i64> = Vec::new();
+    // The window count was checked, but four columns of it may still not fit: an error, not an abort.
+    flat.try_reserve_exact(4 * rows.len())
+        .map_err(|_| CoreError(Error::Memory(format!("cannot allocate the table of {} windows (is a timestamp corrupt?)", rows.len()))))?;
+    flat.extend(rows.iter().flat_map(|w| [w.begin as i64, w.end as i64, w.t_start, w.t_end]));
     let n = rows.len();
     Ok(PyArray1::from_vec(py, flat).reshape([n, 4])?.into_any().cast_into::<PyUntypedArray>()?)
 }
@@ -45,6 +52,7 @@ pub fn render_frame<'py>(
     let rep = representation.build()?;
     let ev = events.events().map_err(CoreError)?;
     let sensor = Sensor::new(width, height).map_err(CoreError)?;
+    rep.frame_len(sensor).map_err(CoreError)?;
     let shape = rep.shape(sensor);
     let draw = |out: FrameMut| render::render_to(rep, &ev, sensor, t_end, out);
     match rep.dtype() {
@@ -61,16 +69,38 @@ fn filled_array<'py, T: Element + Send>(
     shape: &[usize],
     fill: impl FnOnce(&mut [T]) -> megaevent_core::Result<()> + Send,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
-    // SAFETY: no element is read before it is written: `fill` is `render_to`, which writes
-    // every element (tested in the core crate), and on an error the array is dropped unread.
-    // T is a plain number, so dropping it unwritten is sound.
-    let array = unsafe { PyArray::<T, _>::new(py, shape, false) };
+    let array = empty_array::<T>(py, shape)?;
     {
         let mut rw = array.readwrite();
         let slice = rw.as_slice_mut()?;
         threads::detach(py, || fill(slice)).map_err(CoreError)?;
     }
     Ok(array.into_any().cast_into::<PyUntypedArray>()?)
+}
+
+/// An uninitialised C-order array of `shape`: NumPy's own `MemoryError` when it cannot be
+/// allocated (`PyArray::new` panics instead).
+fn empty_array<'py, T: Element>(py: Python<'py>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let mut dims = shape.iter().map(|&d| d as npy_intp).collect::<Vec<_>>();
+    // SAFETY: the arguments are those `PyArray::new` passes (a type, a new reference to a dtype
+    // that NumPy steals, `dims.len()` dimensions); a null result carries NumPy's exception.
+    // No element is read before it is written: `filled_array`'s `fill` is `render_to`, which
+    // writes every element (tested in the core crate), and on an error the array is dropped
+    // unread; T is a plain number, so dropping it unwritten is sound.
+    unsafe {
+        let ptr = PY_ARRAY_API.PyArray_NewFromDescr(
+            py,
+            npyffi::get_type_object(py, npyffi::NpyTypes::PyArray_Type),
+            T::get_dtype(py).into_dtype_ptr(),
+            dims.len() as c_int,
+            dims.as_mut_ptr(),
+            ptr::null_mut(),
+            ptr::null_mut(),
+            0,
+            ptr::null_mut(),
+        );
+        Ok(Bound::from_owned_ptr_or_err(py, ptr)?.cast_into_unchecked())
+    }
 }
 
 /// Renders every window given as `(K, 4)` rows of `window_table`, stacked on a new first axis.

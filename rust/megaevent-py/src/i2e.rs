@@ -109,9 +109,10 @@ pub fn i2e_frames<'py>(
     let (n, height, width) = batch.shape();
     let sensor = Sensor::new(width, height).map_err(CoreError)?;
     let len = n
-        .checked_mul(rep.frame_len(sensor))
-        .ok_or_else(|| CoreError(Error::invalid(format!("{n} frames of {height} x {width} are too large"))))?;
-    let mut buf = FrameBuf::zeros(rep.dtype(), len);
+        .checked_mul(rep.frame_len(sensor).map_err(CoreError)?)
+        .ok_or_else(|| CoreError(Error::Memory(format!("{n} frames of {height} x {width} do not fit in memory"))))?;
+    let mut buf =
+        FrameBuf::zeros(rep.dtype(), len).map_err(|e| CoreError(Error::Memory(format!("{e} for {n} frames of {height} x {width}"))))?;
     threads::detach(py, || i2e::frames_batch(batch, &v, seed, first_index, rep, buf.as_mut())).map_err(CoreError)?;
     let mut shape = vec![n];
     shape.extend(rep.shape(sensor));

@@ -36,7 +36,7 @@ impl Sink for CountSink<'_> {
 }
 
 pub(crate) fn check_out(rep: Representation, sensor: Sensor, out: &FrameMut) -> Result<()> {
-    let len = rep.frame_len(sensor);
+    let len = rep.frame_len(sensor)?;
     let (got, dtype_ok) = match out {
         FrameMut::U8(b) => (b.len(), rep.dtype() == crate::FrameDtype::U8),
         FrameMut::U32(b) => (b.len(), rep.dtype() == crate::FrameDtype::U32),
@@ -289,7 +289,7 @@ mod tests {
         for v in &variants {
             for rep in reps {
                 let want = via_list(&rgb, sensor, v, rep);
-                let mut got = FrameBuf::zeros(rep.dtype(), rep.frame_len(sensor));
+                let mut got = FrameBuf::zeros(rep.dtype(), rep.frame_len(sensor).unwrap()).unwrap();
                 let n = frame_into(&rgb, h, w, v, 3, 1, rep, got.as_mut()).unwrap();
                 assert_eq!(got, want, "{v:?} {rep:?}");
                 assert_eq!(n, events(&rgb, h, w, v, 3, 1).unwrap().x.len() as u64, "event count of {v:?} {rep:?}");

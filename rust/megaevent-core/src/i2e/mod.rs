@@ -381,7 +381,7 @@ pub fn frames_batch(images: ImageBatch, variant: &Variant, seed: u64, first_inde
     rep.validate()?;
     let (n, height, width) = images.shape();
     let sensor = Sensor::new(width, height)?;
-    let len = rep.frame_len(sensor);
+    let len = rep.frame_len(sensor)?;
     let run = |i: usize, frame: FrameMut| {
         with_workspace(|ws| fused::frame_ws(ws, images.image(i), sensor, variant, seed, first_index + i as u64, rep, frame)).map(|_| ())
     };
