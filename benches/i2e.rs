@@ -35,7 +35,7 @@ fn bench(c: &mut Criterion) {
         let mut out = vec![0u8; 8 * n * 2 * side * side];
         g.bench_function("published_bool_array", |b| b.iter(|| published_batch(imgs, &p, 0, 0, &mut out).unwrap()));
         let rep = Representation::Accumulate { percentile: 99.0 };
-        let mut frames = FrameBuf::zeros(rep.dtype(), n * side * side * 3);
+        let mut frames = FrameBuf::zeros(rep.dtype(), n * side * side * 3).unwrap();
         for (name, v) in [("published", Variant::Published(p)), ("saccade", Variant::Saccade(Saccade::default()))] {
             g.bench_function(format!("{name}_event_list"), |b| b.iter(|| events_batch(imgs, &v, 0, 0).unwrap()));
             g.bench_function(format!("{name}_fused_accumulate"), |b| {
