@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from megaevent import frames, noise
+from megaevent import frames, i2e, noise
 from megaevent.events import make_events
 
 EV = make_events([0, 1, 2], [0, 1, 1], [0, 10, 20], [1, 0, 1])
@@ -177,3 +177,91 @@ def test_a_stack_of_frames_too_large_to_allocate_is_a_memory_error_not_an_abort(
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.count("MemoryError: cannot allocate") == 2, done.stdout
+
+
+@pytest.mark.parametrize("render", [
+    lambda ev, t_end: frames.exp_time_surface(ev, (2, 1), t_end=t_end),
+    lambda ev, t_end: frames.time_surface(ev, (2, 1), t_end=t_end),
+    lambda ev, t_end: frames.render_table(ev, (2, 1), [[0, 2, 0, t_end]], "exp_timesurface"),
+])
+def test_time_surfaces_refuse_events_after_t_end(render):
+    # Such an event has a negative age: values above 1, infinite for the decay.
+    ev = make_events([0, 1], [0, 0], [0, 1_000_000], [1, 1])
+    with pytest.raises(ValueError, match=r"t = 1000000 µs comes after t_end = 1000 µs"):
+        render(ev, 1000)
+    # An event at t_end itself has age 0 (EventCV measures ages from the last event).
+    assert render(ev, 1_000_000).max() == 1.0
+
+
+def test_uint64_times_past_int64_are_refused_not_saturated():
+    ev = np.zeros(3, [("x", "u2"), ("y", "u2"), ("t", "<u8"), ("p", "u1")])
+    ev["t"] = [2**63 - 10, 2**63 + 5, 2**64 - 1]
+    for run in (lambda: frames.voxel_grid(ev, (1, 1), bins=3), lambda: frames.windows(ev, 5)):
+        with pytest.raises(ValueError, match=r"t\[1\] = 9223372036854775813 µs does not fit an int64"):
+            run()
+
+
+@pytest.mark.parametrize("columns, message", [
+    (([65541], [0], [0], [1]), r"x values span \[65541, 65541\], outside uint16"),
+    (([-1], [0], [0], [1]), r"x values span \[-1, -1\]"),
+    (([0], [0], [2**63 + 5], [1]), r"t values span .* outside int64"),
+    (([1.7], [0], [0], [1]), r"x must hold whole numbers, got 1.7"),
+    (([1], [0], [float("nan")], [1]), r"t must hold whole numbers, got nan"),
+])
+def test_make_events_refuses_values_it_would_wrap_or_truncate(columns, message):
+    with pytest.raises(ValueError, match=message):
+        make_events(*columns)
+
+
+def test_make_events_keeps_whole_floats_and_the_full_field_range():
+    ev = make_events([0.0, 65535], [3.0, 0], [-(2**63), 2**63 - 1], [1, -1])
+    assert ev["x"].tolist() == [0, 65535] and ev["y"].tolist() == [3, 0]
+    assert ev["t"].tolist() == [-(2**63), 2**63 - 1] and ev["p"].tolist() == [1, 0]
+
+
+@pytest.mark.parametrize("table, message", [
+    (np.array([[0, 1.9, 0, 10]]), r"row 0 column 1 is 1.9"),
+    (np.array([[0, 2, 0, 2**63]], np.uint64), r"row 0 column 3 is 9223372036854775808"),
+    (np.array([[0, 2, 0, np.inf]]), r"row 0 column 3 is inf"),
+    (np.zeros((1, 4), bool), "must hold integers"),
+    (np.zeros((1, 3)), r"shape \(K, 4\)"),
+])
+def test_render_table_refuses_entries_it_would_truncate_or_wrap(table, message):
+    ev = make_events([0, 1], [0, 0], [0, 5], [1, 1])
+    with pytest.raises(ValueError, match=message):
+        frames.render_table(ev, (2, 1), table, "histogram")
+    # Whole floats are the same table.
+    whole = frames.render_table(ev, (2, 1), np.array([[0, 2.0, 0, 10]]), "histogram")
+    assert whole.sum() == 2
+
+
+@pytest.mark.parametrize("kwargs", [dict(seed=1.5), dict(seed=None), dict(seed="1"), dict(seed=-1), dict(first_index=0.5), dict(first_index=2**64 - 1)])
+def test_noise_and_i2e_refuse_seeds_they_would_truncate_or_wrap(kwargs):
+    # A batch of two: first_index 2**64 - 1 would give the second image index 0, the first's of another call.
+    batch = np.full((2, 4, 4, 3), 100, np.uint8)
+    with pytest.raises(ValueError, match="seed and first_index must be whole numbers"):
+        noise.inject_noise(batch, "v8", **kwargs)
+    with pytest.raises(ValueError, match="seed and first_index must be whole numbers"):
+        i2e.to_events(batch, **kwargs)
+    # Whole floats and NumPy integers are the same seed.
+    np.testing.assert_array_equal(noise.inject_noise(batch, "v8", seed=2.0), noise.inject_noise(batch, "v8", seed=np.uint64(2)))
+
+
+@pytest.mark.parametrize("run, name", [
+    (lambda ev: frames.windows(ev, float("inf")), "window_us"),
+    (lambda ev: frames.windows(ev, 2**63), "window_us"),
+    (lambda ev: frames.windows(ev, 2, start_us=5.5), "start_us"),
+    (lambda ev: frames.windows(ev, 2, stop_us=float("nan")), "stop_us"),
+    (lambda ev: frames.render(ev, (2, 1), "voxel", bins=float("inf")), "bins"),
+    (lambda ev: frames.render(ev, (float("inf"), 1)), "sensor_size"),
+])
+def test_infinite_or_out_of_range_parameters_are_value_errors_naming_them(run, name):
+    ev = make_events([0, 1], [0, 0], [0, 5], [1, 1])
+    with pytest.raises(ValueError, match=name):
+        run(ev)
+
+
+def test_a_masked_array_is_refused_rather_than_its_mask_ignored():
+    ev = make_events([0, 1], [0, 0], [0, 5], [1, 1])
+    with pytest.raises(TypeError, match="masked array"):
+        frames.accumulate(np.ma.masked_array(ev, mask=[(False,) * 4, (True,) * 4]), (2, 1))

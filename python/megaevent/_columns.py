@@ -44,6 +44,8 @@ def _column(field: str, arr: np.ndarray) -> ColumnSpec:
 def event_spec(events: EventsLike, need_time: bool = False) -> EventSpec:
     """Column specs for ``x, y, t, p`` of a structured array or a mapping of arrays."""
     names = ("x", "y", "t", "p")
+    if isinstance(events, np.ma.MaskedArray):
+        raise TypeError("events are a masked array, whose mask megaevent would ignore: pass a plain array of the events to keep")
     if isinstance(events, np.ndarray) and events.dtype.names is not None:
         missing = [n for n in names if n not in events.dtype.names and (n != "t" or need_time)]
         if missing:

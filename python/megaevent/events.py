@@ -12,17 +12,33 @@ EVENT_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("t", "<i8"), ("p", "i1")])
 SensorSize = Tuple[int, int]
 
 
+def _checked(name: str, col: np.ndarray, field: np.dtype) -> np.ndarray:
+    """`col` when its values are whole and fit `field`: an assignment would wrap 65541 to 5 (a
+    pixel on the sensor) or truncate 1.7 to 1 without a word."""
+    if col.dtype.kind == "f":
+        if not np.isfinite(col).all() or (col != np.round(col)).any():
+            raise ValueError(f"{name} must hold whole numbers, got {col[~(np.isfinite(col) & (col == np.round(col)))][0].item()!r}")
+    elif col.dtype.kind not in "biu":
+        raise TypeError(f"{name} must hold numbers, got dtype {col.dtype}")
+    if col.size and field.kind in "iu":
+        info = np.iinfo(field)
+        lo, hi = col.min().item(), col.max().item()
+        if lo < info.min or hi > info.max:
+            raise ValueError(f"{name} values span [{lo}, {hi}], outside {field} [{info.min}, {info.max}]")
+    return col
+
+
 def make_events(x, y, t, p, dtype: np.dtype = EVENT_DTYPE) -> np.ndarray:
-    """A structured event array from four equally long columns (``p > 0`` is ON)."""
+    """A structured event array from four equally long columns (``p > 0`` is ON). Values that
+    are fractional or do not fit the dtype's fields are an error, never wrapped or truncated."""
     cols = [np.asarray(c) for c in (x, y, t, p)]
     lengths = {len(c) for c in cols}
     if len(lengths) != 1:
         raise ValueError(f"x, y, t, p have different lengths: {[len(c) for c in cols]}")
+    dtype = np.dtype(dtype)
     out = np.empty(len(cols[0]), dtype=dtype)
     for name, col in zip("xytp", cols):
-        if name == "p":
-            col = (col > 0).astype(out.dtype["p"])
-        out[name] = col
+        out[name] = (col > 0).astype(dtype["p"]) if name == "p" else _checked(name, col, dtype[name])
     return out
 
 
@@ -37,7 +53,9 @@ def synthetic_stream(
     Events follow the bar's two edges (ON on the leading edge, OFF on the trailing one) plus
     5 % uniform background noise, time-sorted, deterministic for a seed.
     """
-    width, height = sensor_size
+    from .frames import _sensor  # frames does not import this module: no cycle
+
+    width, height = _sensor(sensor_size)
     rng = np.random.default_rng(seed)
     n = int(duration_us * rate_hz / 1e6)
     t = np.sort(rng.integers(0, duration_us, n, dtype=np.int64))

@@ -18,6 +18,7 @@ import numpy as np
 
 from . import _core
 from ._columns import EventsLike, event_spec
+from ._numbers import integer as _integer
 
 Representation = Literal["accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface"]
 REPRESENTATIONS: Tuple[str, ...] = ("accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface")
@@ -25,16 +26,6 @@ _NEEDS_TIME = {"timesurface", "voxel", "exp_timesurface"}
 
 #: Default parameters of each representation.
 DEFAULTS = dict(percentile=99.0, max_window_ms=30.0, bins=5, tau_us=5_000.0)
-
-
-def _integer(value) -> Optional[int]:
-    """`value` as an int when it is a whole number, else None: a fraction, NaN or text is an
-    error for the caller to name, never a truncation."""
-    try:
-        whole = int(value)
-    except (TypeError, ValueError):
-        return None
-    return whole if whole == value else None
 
 
 def _sensor(sensor_size: Sequence[int]) -> Tuple[int, int]:
@@ -64,12 +55,35 @@ def _representation(representation: str, percentile: float, max_window_ms: float
     return representation, float(percentile), float(max_window_ms), whole_bins, float(tau_us)
 
 
+_INT64 = np.iinfo(np.int64)
+
+
 def _whole(name: str, value) -> int:
-    """`value` as an int, refusing a fraction rather than truncating it."""
+    """`value` as an int64, refusing a fraction rather than truncating it."""
     whole = _integer(value)
-    if whole is None:
-        raise ValueError(f"{name} must be a whole number of microseconds, got {value!r}")
+    if whole is None or not _INT64.min <= whole <= _INT64.max:
+        raise ValueError(f"{name} must be a whole number of microseconds within int64, got {value!r}")
     return whole
+
+
+def _table(table) -> np.ndarray:
+    """A window table as contiguous int64 rows, refusing fractions and values past int64
+    rather than truncating or wrapping them."""
+    arr = np.asarray(table)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"window table must have shape (K, 4), got {arr.shape}")
+    if arr.dtype.kind == "i":
+        return np.ascontiguousarray(arr, dtype=np.int64)
+    if arr.dtype.kind == "f":
+        bad = ~(np.isfinite(arr) & (arr == np.round(arr)) & (arr >= -(2.0**63)) & (arr < 2.0**63))
+    elif arr.dtype.kind == "u":
+        bad = arr > _INT64.max
+    else:
+        raise ValueError(f"window table must hold integers, got dtype {arr.dtype}")
+    if bad.any():
+        k, c = np.argwhere(bad)[0]
+        raise ValueError(f"window table row {k} column {c} is {arr[k, c].item()!r}, not a whole int64")
+    return np.ascontiguousarray(arr, dtype=np.int64)
 
 
 def windows(
@@ -88,7 +102,8 @@ def windows(
     """
     t = event_spec(events, need_time=True)[2]
     stride = window_us if stride_us is None else stride_us
-    return _core.window_table(t, _whole("window_us", window_us), _whole("stride_us", stride), start_us, stop_us, bool(keep_partial))
+    start, stop = (None if v is None else _whole(name, v) for name, v in (("start_us", start_us), ("stop_us", stop_us)))
+    return _core.window_table(t, _whole("window_us", window_us), _whole("stride_us", stride), start, stop, bool(keep_partial))
 
 
 def render(
@@ -162,10 +177,7 @@ def render_table(
     rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     width, height = _sensor(sensor_size)
     spec = event_spec(events, need_time=representation in _NEEDS_TIME)
-    table = np.ascontiguousarray(table, dtype=np.int64)
-    if table.ndim != 2 or table.shape[1] != 4:
-        raise ValueError(f"window table must have shape (K, 4), got {table.shape}")
-    return _core.render_table(spec, width, height, table.reshape(-1), rep)
+    return _core.render_table(spec, width, height, _table(table).reshape(-1), rep)
 
 
 def render_windows(

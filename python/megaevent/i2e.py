@@ -35,6 +35,7 @@ from typing import List, Optional, Tuple, Union
 import numpy as np
 
 from . import _core
+from ._numbers import seeds
 from .events import EVENT_DTYPE
 from .frames import Representation, _representation
 
@@ -114,13 +115,6 @@ def _images(images) -> Tuple[np.ndarray, bool]:
     return np.ascontiguousarray(arr), single
 
 
-def _seed(seed: int, first_index: int) -> Tuple[int, int]:
-    seed, first_index = int(seed), int(first_index)
-    if not (0 <= seed < 2**64 and 0 <= first_index < 2**64):
-        raise ValueError("seed and first_index must be integers in [0, 2**64)")
-    return seed, first_index
-
-
 def kernel(
     images,
     ratio: float = 0.12,
@@ -136,7 +130,7 @@ def kernel(
     which spares the page faults of a fresh 800 KB-per-image array in a loop.
     """
     arr, _ = _images(images)
-    seed, first_index = _seed(seed, first_index)
+    seed, first_index = seeds(seed, first_index, len(arr))
     n, h, w, _ = arr.shape
     shape = (PUBLISHED_STEPS, n, 2, h, w)
     if out is None:
@@ -159,7 +153,7 @@ def to_events(
     into one buffer), or one array for a single ``(H, W, 3)`` image. ``x`` is the column, ``y``
     the row, ``t`` µs in ``[0, span_us(variant))``, ``p`` +1 / -1 (``signed=False``: 1 / 0)."""
     arr, single = _images(images)
-    seed, first_index = _seed(seed, first_index)
+    seed, first_index = seeds(seed, first_index, len(arr))
     records, offsets = _core.i2e_events(arr, _variant_args(_variant(variant)), seed, first_index)
     events = records.view(EVENT_DTYPE)
     if not signed:
@@ -186,7 +180,7 @@ def to_frames(
     counts without any event list; the time-based representations render the list internally."""
     rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     arr, single = _images(images)
-    seed, first_index = _seed(seed, first_index)
+    seed, first_index = seeds(seed, first_index, len(arr))
     frames = _core.i2e_frames(arr, _variant_args(_variant(variant)), rep, seed, first_index)
     return frames[0] if single else frames
 

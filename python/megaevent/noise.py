@@ -12,6 +12,7 @@ from typing import Tuple, Union
 import numpy as np
 
 from . import _core
+from ._numbers import seeds
 
 Range = Tuple[float, float]
 
@@ -44,13 +45,12 @@ def inject_noise(
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.ndim not in (3, 4) or frames.shape[-1] != 3:
         raise ValueError(f"noise needs uint8 (H, W, 3) or (N, H, W, 3) frames, got {frames.dtype} {frames.shape}")
+    seed, first_index = seeds(seed, first_index, len(frames) if frames.ndim == 4 else 1)
     if frames.size == 0:
         return frames.astype(np.float32)
-    if seed < 0 or first_index < 0:
-        raise ValueError("seed and first_index must be non-negative")
     flat = np.ascontiguousarray(frames).reshape(-1)
     frame_len = int(np.prod(frames.shape[-3:]))
-    out = _core.noise(flat, frame_len, tuple(params.gain), tuple(params.dropout), tuple(params.spurious), int(seed), int(first_index))
+    out = _core.noise(flat, frame_len, tuple(params.gain), tuple(params.dropout), tuple(params.spurious), seed, first_index)
     return out.reshape(frames.shape)
 
 

@@ -104,6 +104,17 @@ impl<'a> Column<'a> {
         self.dtype
     }
 
+    /// An error for a uint64 timestamp past i64::MAX. Kernels read times as i64, where such a
+    /// time would saturate and land its event in the wrong window or voxel bin.
+    pub fn check_times(&self) -> Result<()> {
+        if self.dtype == Dtype::U64 {
+            if let Some(i) = (0..self.len).find(|&i| read_as!(self, i, u64) > i64::MAX as u64) {
+                return Err(Error::invalid(format!("t[{i}] = {} µs does not fit an int64 timestamp", read_as!(self, i, u64))));
+            }
+        }
+        Ok(())
+    }
+
     /// Value of record `i` widened to i64 (u64 beyond i64::MAX saturates).
     #[inline]
     pub fn get(&self, i: usize) -> i64 {
@@ -235,6 +246,9 @@ impl<'a> Events<'a> {
         let t_len = t.map_or(n, |t| t.len());
         if y.len() != n || p.len() != n || t_len != n {
             return Err(Error::Length(format!("fields have different lengths: x {n}, y {}, t {t_len}, p {}", y.len(), p.len())));
+        }
+        if let Some(t) = t {
+            t.check_times()?;
         }
         Ok(Events { x, y, t, p })
     }

@@ -166,11 +166,11 @@ pub fn render_into(
         }
         (Representation::TimeSurface { max_window_ms }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest, parallel)?;
-            linear_surface(&scratch.latest, sensor, scratch.latest.end(t_end), max_window_ms, out, parallel);
+            linear_surface(&scratch.latest, sensor, scratch.latest.end(t_end)?, max_window_ms, out, parallel);
         }
         (Representation::ExpTimeSurface { tau_us }, FrameMut::F32(out)) => {
             latest_into(events, sensor, &mut scratch.latest, parallel)?;
-            exp_surface(&scratch.latest, sensor, scratch.latest.end(t_end), tau_us, out, parallel);
+            exp_surface(&scratch.latest, sensor, scratch.latest.end(t_end)?, tau_us, out, parallel);
         }
         (Representation::Voxel { bins }, FrameMut::F32(out)) => voxel(events, sensor, bins, &mut scratch.sums, out, parallel)?,
         _ => return Err(Error::invalid("output buffer type does not match the representation")),

@@ -44,8 +44,18 @@ impl Latest {
     }
 
     /// The window end the surfaces measure ages from: `t_end`, else the largest timestamp + 1.
-    pub(crate) fn end(&self, t_end: Option<i64>) -> i64 {
-        t_end.unwrap_or(self.last.saturating_add(1))
+    /// An event after an explicit `t_end` is an error: its negative age would give values above
+    /// 1 (infinite for the decay). One at `t_end` itself has age 0, as EventCV's surfaces measure
+    /// ages from the last event.
+    pub(crate) fn end(&self, t_end: Option<i64>) -> Result<i64> {
+        match t_end {
+            Some(end) if self.last > end => Err(crate::Error::invalid(format!(
+                "an event at t = {} µs comes after t_end = {end} µs, where ages are measured from",
+                self.last
+            ))),
+            Some(end) => Ok(end),
+            None => Ok(self.last.saturating_add(1)),
+        }
     }
 }
 

@@ -74,6 +74,7 @@ pub fn windows(t: &Column, spec: WindowSpec) -> Result<Vec<Window>> {
             spec.duration_us, spec.stride_us
         )));
     }
+    t.check_times()?;
     check_sorted(t)?;
     let (start, stop) = match (t.is_empty(), spec.start_us, spec.stop_us) {
         (_, Some(a), Some(b)) => (a, b),
@@ -129,6 +130,16 @@ mod tests {
         assert_eq!(w.iter().map(|w| (w.begin, w.end)).collect::<Vec<_>>(), vec![(0, 3), (3, 5)]);
         let w = windows(&t, WindowSpec { keep_partial: true, ..WindowSpec::new(50) }).unwrap();
         assert_eq!(w.last().map(|w| (w.begin, w.end, w.t_end)), Some((5, 6, 150)));
+    }
+
+    #[test]
+    fn uint64_times_past_i64_are_errors_not_saturated() {
+        // Both would saturate to i64::MAX and look sorted and equal.
+        let bytes: Vec<u8> = [5u64, (1 << 63) + 5, (1 << 63) + 1].iter().flat_map(|x| x.to_ne_bytes()).collect();
+        let err = windows(&Column::dense(&bytes, Dtype::U64).unwrap(), WindowSpec::new(20)).unwrap_err();
+        assert!(err.to_string().starts_with("t[1] = 9223372036854775813"), "{err}");
+        let ok: Vec<u8> = [5u64, 45].iter().flat_map(|x| x.to_ne_bytes()).collect();
+        assert_eq!(windows(&Column::dense(&ok, Dtype::U64).unwrap(), WindowSpec::new(20)).unwrap().len(), 2);
     }
 
     #[test]
