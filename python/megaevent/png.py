@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import struct
-import tempfile
+import secrets
 import zlib
 from pathlib import Path
 from typing import Union
@@ -29,16 +29,31 @@ def encode_png(image: np.ndarray, level: int = 6) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, level)) + chunk(b"IEND", b"")
 
 
+def _create_temp(path: Path) -> "tuple[int, Path]":
+    """A new, empty temporary file beside ``path``, opened for writing. Created with
+    ``os.open(..., 0o666)`` so it gets the mode a plain ``open(path, "wb")`` would
+    (``0o666 & ~umask``), not ``tempfile.mkstemp``'s private 0600."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.part"
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {path}")
+
+
 def write_atomic(path: Union[str, Path], data: bytes) -> None:
     """Writes ``data`` to a temporary file beside ``path`` and renames it into place, so a
-    reader never sees a half-written file."""
+    reader never sees a half-written file. The file gets the mode a plain ``open()`` would
+    give it (``0o666`` less the umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    fd, tmp = _create_temp(path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
