@@ -43,3 +43,20 @@ def test_ray_conversion_equals_the_local_one(tmp_path: Path, local_ray: None) ->
     assert (tmp_path / "cli" / "1/4.npz").read_bytes() == (tmp_path / "local" / "1/4.npz").read_bytes()
     read = lambda d: sorted(json.loads(x)["source"] + json.loads(x)["status"] for x in (d / "manifest.jsonl").read_text().splitlines())  # noqa: E731
     assert read(tmp_path / "ray") == read(tmp_path / "local")
+
+
+def test_no_ray_cluster_is_an_error_not_a_traceback(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    from megaevent.cli import main
+
+    def no_cluster(address=None, **_kw):
+        raise ConnectionError("Could not find any running Ray instance. Please specify the one to connect to by setting `address`.")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", no_cluster)
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "a.jpg").write_bytes(_core.encode_jpeg(scene(1, 48, 64), 90))
+    assert main(["convert", str(src), str(tmp_path / "out"), "--ray", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("megaevent convert: error: Ray at auto: cannot connect: Could not find any running Ray instance"), err
+    assert "Traceback" not in err

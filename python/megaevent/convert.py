@@ -1,7 +1,8 @@
 """Dataset conversion: a folder of images to synthetic event streams (``.npz``) or event frames (PNG).
 
 The driver walks ``src`` for ``.jpg``, ``.jpeg`` and ``.png`` files (any case; hidden files and
-folders are skipped), keeps each file's relative path and name (VPR names such as
+folders are skipped, links to folders are followed unless they loop, files that are not regular
+files are recorded as failed without being opened), keeps each file's relative path and name (VPR names such as
 ``@utm_east@utm_north@...@.jpg`` keep their coordinates, only the extension changes), and feeds
 the Rust core chunks of jobs; decoding, resizing, I2E, rendering, encoding and writing run there,
 across the cores, without the GIL. Memory stays bounded: one chunk of paths and, per worker
@@ -20,7 +21,10 @@ Guarantees:
 * image ``rel`` draws its I2E randomness from ``(seed, blake2b-64(rel))``, so the same image gives
   the same events whatever the sharding, resumption or worker count;
 * a destination keeps the settings it was converted with (``.megaevent-convert.json``); resuming
-  with different settings is refused rather than mixing two conversions.
+  with different settings is refused rather than mixing two conversions;
+* an interrupted overwrite stays recorded there (and the outputs it replaced are tagged in the
+  manifest) until every output is replaced: the next run, with or without ``overwrite``,
+  replaces the rest instead of trusting them.
 
 The manifest (``manifest.jsonl``, or ``manifest-K-of-N.jsonl`` for a shard) has one JSON object
 per source: ``source`` and ``output`` (relative paths), ``status`` (``ok`` or ``failed``),
@@ -163,6 +167,9 @@ class Summary:
     events: int = 0
     seconds: float = 0.0
     interrupted: bool = False
+    overwriting: bool = False  # an overwrite is still in progress (some outputs have the previous settings)
+    stale: int = 0  # outputs of this shard not yet replaced by the overwrite in progress
+    notes: List[str] = field(default_factory=list)  # what the walk skipped (links that loop)
     manifest: Optional[Path] = None
     failures: List[Tuple[str, str]] = field(default_factory=list)
     stage_seconds: Dict[str, float] = field(default_factory=dict)
@@ -188,8 +195,19 @@ class Summary:
         ]
         if self.planned == 0:
             lines.append("no JPEG or PNG images found")
-        if self.interrupted:
+        if self.interrupted and self.overwriting:
+            lines.append(
+                f"interrupted: {self.stale:,} outputs still have the previous settings; rerun the same command "
+                "(with or without --overwrite) to finish replacing them"
+            )
+        elif self.interrupted:
             lines.append("interrupted: rerun the same command to finish")
+        elif self.overwriting and self.stale:
+            lines.append(f"{self.stale:,} outputs still have the previous settings (their images failed); a rerun retries them")
+        for note in self.notes[:10]:
+            lines.append(f"  note: {note}")
+        if len(self.notes) > 10:
+            lines.append(f"  ... and {len(self.notes) - 10:,} more notes")
         for source, reason in self.failures[:10]:
             lines.append(f"  failed: {source}: {reason}")
         if len(self.failures) > 10:
@@ -216,24 +234,94 @@ def image_index(rel: str) -> int:
     return int.from_bytes(digest, "little")
 
 
-def find_images(src: Path, exclude: Optional[Path] = None) -> List[str]:
+def find_images(
+    src: Path,
+    exclude: Optional[Path] = None,
+    problems: Optional[List[Tuple[str, str]]] = None,
+    notes: Optional[List[str]] = None,
+) -> List[str]:
     """Relative POSIX paths of the images under ``src``, sorted by code point. Hidden files and
     folders (names starting with ``.``, e.g. macOS ``._x.jpg``) are skipped, and so is ``exclude``
-    (the destination when it lies inside the source)."""
+    (the destination, and anything inside it, should a folder or a link of the source lead
+    there).
+
+    Symbolic links to folders are followed, as if the folder were there; a link back to a folder
+    it lies in (a cycle) is not, and is reported in ``notes``. An image name that is not a regular
+    file (a FIFO, a socket, a device, a broken link) is never opened: it goes to ``problems`` as
+    ``(relative path, reason)``."""
     found: List[str] = []
     exclude_real = os.path.realpath(exclude) if exclude is not None else None
-    for root, dirs, files in os.walk(src):
-        if exclude_real is not None:
-            dirs[:] = [d for d in dirs if os.path.realpath(os.path.join(root, d)) != exclude_real]
-        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
-        rel_root = os.path.relpath(root, src)
-        for name in files:
-            if name.startswith(".") or not name.lower().endswith(IMAGE_SUFFIXES):
+
+    def excluded(real: str) -> bool:
+        return exclude_real is not None and (real == exclude_real or real.startswith(exclude_real.rstrip(os.sep) + os.sep))
+
+    def walk(folder: str, rel_root: str, ancestors: Tuple[Tuple[int, int], ...]) -> None:
+        try:
+            with os.scandir(folder) as it:
+                entries = sorted(it, key=lambda e: e.name)
+        except OSError as e:
+            if not ancestors[1:]:  # the source itself
+                raise
+            if notes is not None:
+                notes.append(f"{rel_root}: folder skipped, cannot be read ({e.strerror or e})")
+            return
+        for entry in entries:
+            if entry.name.startswith("."):
                 continue
-            rel = name if rel_root == "." else os.path.join(rel_root, name)
-            found.append(Path(rel).as_posix())
+            rel = entry.name if not rel_root else f"{rel_root}/{entry.name}"
+            try:
+                is_dir = entry.is_dir()  # follows links
+            except OSError:
+                is_dir = False
+            if is_dir:
+                real = os.path.realpath(entry.path)
+                if excluded(real):
+                    continue
+                try:
+                    st = os.stat(entry.path)
+                except OSError:
+                    continue
+                key = (st.st_dev, st.st_ino)
+                if key in ancestors:
+                    if notes is not None:
+                        notes.append(f"{rel}: link to a folder it lies in ({os.readlink(entry.path) if entry.is_symlink() else real}) not followed")
+                    continue
+                walk(entry.path, rel, ancestors + (key,))
+                continue
+            if not entry.name.lower().endswith(IMAGE_SUFFIXES):
+                continue
+            try:
+                regular = entry.is_file()  # follows links
+            except OSError:
+                regular = False
+            if regular:
+                found.append(rel)
+            elif problems is not None:
+                problems.append((rel, _not_regular(entry.path)))
+
+    top = os.stat(src)
+    walk(os.fspath(src), "", ((top.st_dev, top.st_ino),))
     found.sort()
     return found
+
+
+def _not_regular(path: str) -> str:
+    """Why ``path`` is not read as an image."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as e:
+        if os.path.islink(path):
+            return f"broken symbolic link ({e.strerror or e}); not read"
+        return f"cannot be read ({e.strerror or e})"
+    kind = (
+        "a FIFO (named pipe)" if stat.S_ISFIFO(mode)
+        else "a socket" if stat.S_ISSOCK(mode)
+        else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+        else "not a regular file"
+    )
+    return f"{kind}, not an image file; not read"
 
 
 def plan_jobs(sources: Sequence[str], suffix: str, shard: Tuple[int, int] = (0, 1)) -> Tuple[List[Job], List[Tuple[str, str, str]]]:
@@ -282,23 +370,105 @@ def scan_outputs(dst: Path) -> Tuple[set, List[Tuple[str, Path]]]:
     return existing, temps
 
 
-def _check_settings(dst: Path, settings: Settings, overwrite: bool) -> None:
+def _read_settings(path: Path) -> Optional[Dict[str, Any]]:
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        data["settings"]  # noqa: B018 (must be there)
+        return data
+    except (ValueError, KeyError, TypeError) as e:
+        raise ConvertError(f"{path} is unreadable ({e}); remove it or use --overwrite") from e
+    except OSError as e:
+        raise ConvertError(f"{path}: cannot read: {e.strerror or e}") from e
+
+
+def _write_settings(dst: Path, data: Dict[str, Any]) -> None:
     path = dst / SETTINGS_FILE
-    record = {"megaevent_convert": 1, "settings": settings.record()}
-    if path.is_file() and not overwrite:
-        try:
-            old = json.loads(path.read_text())["settings"]
-        except (ValueError, KeyError) as e:
-            raise ConvertError(f"{path} is unreadable ({e}); remove it or use --overwrite") from e
-        new = record["settings"]
-        if old != new:
-            diff = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k))
-            raise ConvertError(f"{dst} was converted with other settings ({diff}); use another destination or --overwrite")
-        return
-    dst.mkdir(parents=True, exist_ok=True)
     tmp = dst / f".{SETTINGS_FILE}.{os.getpid()}-0{_core.temp_suffix()}"
-    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise ConvertError(f"{path}: cannot write: {e.strerror or e}") from e
+
+
+def _full_settings(settings: Settings) -> Dict[str, Any]:
+    d = dataclasses.asdict(settings)
+    d["size"] = list(settings.size) if settings.size is not None else None
+    return d
+
+
+def _check_settings(dst: Path, settings: Settings, overwrite: bool) -> Optional[str]:
+    """Refuses a destination converted with other settings (unless ``overwrite``) and records
+    these settings. Returns the id of the overwrite in progress, if any: an ``overwrite`` run
+    records one (``"overwrite"`` in the settings file) before it replaces any output, and it stays
+    until every output of the destination has been replaced, so that a run after an interrupted
+    overwrite knows that the outputs not yet replaced are stale (the manifest records which were
+    replaced, tagged with the id)."""
+    path = dst / SETTINGS_FILE
+    old = _read_settings(path) if not overwrite else _read_settings_lenient(path)
+    new = settings.record()
+    if not overwrite:
+        if old is None:
+            try:
+                dst.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise ConvertError(f"{dst}: cannot create the folder: {e.strerror or e}") from e
+            _write_settings(dst, {"megaevent_convert": 1, "settings": new})
+            return None
+        if old["settings"] != new:
+            prev = old["settings"]
+            diff = ", ".join(f"{k}: {prev.get(k)!r} -> {new.get(k)!r}" for k in sorted(set(prev) | set(new)) if prev.get(k) != new.get(k))
+            raise ConvertError(f"{dst} was converted with other settings ({diff}); use another destination or --overwrite")
+        ow = old.get("overwrite")
+        return ow.get("id") if isinstance(ow, dict) else None
+    # Overwriting: continue an overwrite in progress with the very same settings (its outputs are
+    # byte-identical to what this run would write), else start a new one.
+    ow = old.get("overwrite") if old is not None else None
+    if isinstance(ow, dict) and old is not None and old.get("settings") == new and ow.get("full") == _full_settings(settings) and ow.get("id"):
+        return str(ow["id"])
+    try:
+        dst.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConvertError(f"{dst}: cannot create the folder: {e.strerror or e}") from e
+    ow_id = os.urandom(8).hex()
+    _write_settings(dst, {"megaevent_convert": 1, "settings": new, "overwrite": {"id": ow_id, "full": _full_settings(settings), "done": []}})
+    return ow_id
+
+
+def _read_settings_lenient(path: Path) -> Optional[Dict[str, Any]]:
+    """The settings file, or None where it is missing or unreadable (``overwrite`` replaces it)."""
+    try:
+        return _read_settings(path)
+    except ConvertError:
+        return None
+
+
+def _finish_overwrite(dst: Path, ow_id: str, shard: Tuple[int, int]) -> bool:
+    """Records that this shard has replaced all its outputs; ends the overwrite (removes the
+    marker) once the shards of one split have all done so. Returns whether it ended."""
+    path = dst / SETTINGS_FILE
+    data = _read_settings_lenient(path)
+    if data is None:
+        return False
+    ow = data.get("overwrite")
+    if not isinstance(ow, dict) or ow.get("id") != ow_id:
+        return not isinstance(ow, dict)  # ended by another shard, or another overwrite began
+    k, n = shard
+    done = {str(x) for x in ow.get("done", [])} | {f"{k}/{n}"}
+    if all(f"{i}/{n}" in done for i in range(n)):
+        del data["overwrite"]
+        ended = True
+    else:
+        ow["done"] = sorted(done)
+        ended = False
+    _write_settings(dst, data)
+    return ended
 
 
 #: A manifest record kept in memory: (output, status, events, reason); tuples, not dicts, since
@@ -306,13 +476,17 @@ def _check_settings(dst: Path, settings: Settings, overwrite: bool) -> None:
 Record = Tuple[str, str, Optional[int], Optional[str]]
 
 
-def _record_json(source: str, rec: Record) -> str:
+def _record_json(source: str, rec: Record, overwrite: Optional[str] = None) -> str:
     output, status, events, reason = rec
-    return json.dumps({"source": source, "output": output, "status": status, "events": events, "reason": reason}, ensure_ascii=False)
+    d = {"source": source, "output": output, "status": status, "events": events, "reason": reason}
+    if overwrite is not None:  # converted by the overwrite in progress with this id
+        d["overwrite"] = overwrite
+    return json.dumps(d, ensure_ascii=False)
 
 
-def _read_journal(path: Path) -> Dict[str, Record]:
-    """Latest record per source; a torn last line (a kill mid-write) is ignored."""
+def _read_journal(path: Path, tags: Optional[Dict[str, str]] = None) -> Dict[str, Record]:
+    """Latest record per source; a torn last line (a kill mid-write) is ignored. ``tags``
+    receives the overwrite id of each latest record that has one."""
     records: Dict[str, Record] = {}
     if not path.is_file():
         return records
@@ -323,6 +497,12 @@ def _read_journal(path: Path) -> Dict[str, Record]:
                 records[r["source"]] = (r["output"], r["status"], r.get("events"), r.get("reason"))
             except (ValueError, KeyError, TypeError):
                 continue
+            if tags is not None:
+                tag = r.get("overwrite")
+                if isinstance(tag, str):
+                    tags[r["source"]] = tag
+                else:
+                    tags.pop(r["source"], None)
     return records
 
 
@@ -336,6 +516,11 @@ class Runner:
 
     def cancel(self) -> None:
         raise NotImplementedError
+
+    def abandon(self) -> None:
+        """A forced exit (a second Ctrl-C): stop as ``cancel()`` does, and let the caller leave
+        without waiting for the images in flight."""
+        self.cancel()
 
     def run(self, chunks: Iterable[List[Job]]) -> Iterator[Tuple[List[Job], BatchResult]]:
         raise NotImplementedError
@@ -354,13 +539,27 @@ class LocalRunner(Runner):
         self.src, self.dst, self.workers = src, dst, workers
         self.options = _core.ConvertOptions(**options)
         self.flag = _core.CancelFlag()
+        self.forced = False
 
     def cancel(self) -> None:
+        self.flag.set()
+
+    def abandon(self) -> None:
+        self.forced = True
         self.flag.set()
 
     def run(self, chunks: Iterable[List[Job]]) -> Iterator[Tuple[List[Job], BatchResult]]:
         results: "queue.Queue[Any]" = queue.Queue(maxsize=2)
         done = object()
+
+        def put(item: Any) -> None:
+            while True:  # a consumer that left (a forced exit) takes nothing more: drop it
+                try:
+                    results.put(item, timeout=0.2)
+                    return
+                except queue.Full:
+                    if self.forced:
+                        return
 
         def work() -> None:
             try:
@@ -375,10 +574,10 @@ class LocalRunner(Runner):
                         self.workers,
                         self.flag,
                     )
-                    results.put((chunk, res))
-                results.put(done)
+                    put((chunk, res))
+                put(done)
             except BaseException as e:  # surfaced in the caller's thread
-                results.put(e)
+                put(e)
 
         thread = threading.Thread(target=work, name="megaevent-convert", daemon=True)
         thread.start()
@@ -393,15 +592,21 @@ class LocalRunner(Runner):
                 if isinstance(item, BaseException):
                     raise item
                 yield item
+        except KeyboardInterrupt:  # a forced exit
+            self.abandon()
+            raise
         finally:
-            # Reached early only on an error or a forced exit: stop, and let the worker finish.
+            # Reached early only on an error or a forced exit: stop. On an error let the worker
+            # finish its images in flight; on a forced exit leave at once (the thread is a daemon,
+            # and the outputs it still writes appear whole or not at all).
             self.flag.set()
-            while thread.is_alive():
+            while not self.forced and thread.is_alive():
                 try:
                     results.get(timeout=0.1)
                 except queue.Empty:
                     pass
-            thread.join()
+            if not self.forced:
+                thread.join()
 
 
 class _Progress:
@@ -445,6 +650,27 @@ def _chunks(jobs: List[Job], size: int) -> Iterator[List[Job]]:
         yield jobs[i : i + size]
 
 
+#: Integer settings and their command-line flags: the core takes them as unsigned 64-bit numbers.
+_UNSIGNED = {"seed": "--seed", "steps": "--steps", "short_side": "--short-side", "size": "--size"}
+
+
+def _check_integers(settings: Settings) -> None:
+    for name, flag in _UNSIGNED.items():
+        value = getattr(settings, name)
+        values = value if name == "size" and isinstance(value, (tuple, list)) else (value,)
+        for v in values:
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ConvertError(f"{name} ({flag}) must be an integer, got {value!r}")
+            if not 0 <= int(v) <= 2**64 - 1:
+                raise ConvertError(f"{name} ({flag}) must be an integer from 0 to {2**64 - 1}, got {value!r}")
+
+
+def _os_reason(e: OSError) -> str:
+    return e.strerror or str(e)
+
+
 def convert(
     src: PathLike,
     dst: PathLike,
@@ -464,43 +690,71 @@ def convert(
 
     ``workers``: threads (0: all cores). ``shard``: ``(K, N)`` or ``"K/N"``, this process's share
     of the sorted file list (every N-th file from the K-th). ``overwrite`` reconverts existing
-    outputs. ``fsync`` makes each output durable before it is renamed into place. ``progress``:
-    None shows a bar on a terminal only. ``fused=False`` builds each event list and renders it
-    (same frames, separate I2E and render timings). ``runner`` builds what runs the chunks
-    (``megaevent.convert_ray`` passes one for a Ray cluster). Raises :class:`ConvertError` when
-    the conversion cannot start; failures of single images are in the summary and manifest.
+    outputs; an interrupted overwrite is continued by the next run, with or without
+    ``overwrite``. ``fsync`` makes each output durable before it is renamed into place.
+    ``progress``: None shows a bar on a terminal only. ``fused=False`` builds each event list and
+    renders it (same frames, separate I2E and render timings). ``runner`` builds what runs the
+    chunks (``megaevent.convert_ray`` passes one for a Ray cluster). Raises :class:`ConvertError`
+    when the conversion cannot start (bad folders or options, an unwritable destination or
+    manifest) or cannot go on (the manifest cannot be written); failures of single images are in
+    the summary and manifest.
     """
     src_p, dst_p = Path(src), Path(dst)
     if not src_p.is_dir():
         raise ConvertError(f"source folder {src_p} does not exist or is not a folder")
-    if src_p.resolve() == dst_p.resolve():
+    if dst_p.exists() and not dst_p.is_dir():
+        raise ConvertError(f"{dst_p}: destination exists and is not a folder")
+    src_real, dst_real = src_p.resolve(), dst_p.resolve()
+    if src_real == dst_real:
         raise ConvertError("destination must differ from the source (outputs could replace source images)")
+    if src_real.is_relative_to(dst_real):
+        raise ConvertError(f"{dst_p}: destination contains the source {src_p} (outputs could replace source images); use a destination outside it")
     k, n = parse_shard(shard) if isinstance(shard, str) else parse_shard(f"{shard[0]}/{shard[1]}")
     if workers < 0:
         raise ConvertError(f"workers must be >= 0 (0: all cores), got {workers}")
+    _check_integers(settings)
     options = settings.core_options(fused=fused, fsync=fsync, overwrite=overwrite)
     try:
         _core.ConvertOptions(**options)  # validates before anything is written
-    except ValueError as e:
+    except (ValueError, OverflowError, TypeError) as e:
         raise ConvertError(str(e)) from e
-    _check_settings(dst_p, settings, overwrite)
+    manifest_p = Path(manifest) if manifest is not None else dst_p / ("manifest.jsonl" if n == 1 else f"manifest-{k}-of-{n}.jsonl")
+    if manifest_p.is_dir():
+        raise ConvertError(f"{manifest_p}: the manifest is a folder; give a file name")
+    ow_id = _check_settings(dst_p, settings, overwrite)
+    options["overwrite"] = ow_id is not None  # an overwrite (begun now or earlier) replaces outputs
 
     start = time.perf_counter()
-    inside = dst_p.resolve().is_relative_to(src_p.resolve())
-    jobs, clashes = plan_jobs(find_images(src_p, exclude=dst_p if inside else None), settings.suffix, (k, n))
-    manifest_p = Path(manifest) if manifest is not None else dst_p / ("manifest.jsonl" if n == 1 else f"manifest-{k}-of-{n}.jsonl")
+    problems: List[Tuple[str, str]] = []
+    notes: List[str] = []
+    sources = find_images(src_p, exclude=dst_p, problems=problems, notes=notes)
+    jobs, clashes = plan_jobs(sources, settings.suffix, (k, n))
+    clashes += [(rel, Path(rel).with_suffix(settings.suffix).as_posix(), why) for rel, why in problems[k::n]]
     existing, temps = scan_outputs(dst_p)
     mine = {j.output for j in jobs}
-    if manifest_p.parent.resolve() == dst_p.resolve():
+    if manifest_p.parent.resolve() == dst_real:
         mine.add(manifest_p.name)
     for target, tmp in temps:
         if target in mine:  # leftovers of a killed run on this shard's outputs (and manifest)
             tmp.unlink(missing_ok=True)
-    earlier = _read_journal(manifest_p)
+    tags: Dict[str, str] = {}
+    try:
+        earlier = _read_journal(manifest_p, tags)
+    except OSError as e:
+        raise ConvertError(f"{manifest_p}: cannot read the manifest: {_os_reason(e)}") from e
     this_run: Dict[str, Record] = {}
 
-    summary = Summary(planned=len(jobs) + len(clashes), manifest=manifest_p)
-    pending = [j for j in jobs if overwrite or j.output not in existing]
+    # Outputs that stand: all that exist, or during an overwrite only those it already replaced.
+    replaced: set = set()
+    if ow_id is not None:
+        for j in jobs:
+            old = earlier.get(j.source)
+            if tags.get(j.source) == ow_id and old is not None and old[1] == "ok" and old[0] == j.output and j.output in existing:
+                replaced.add(j.source)
+        pending = [j for j in jobs if j.source not in replaced]
+    else:
+        pending = [j for j in jobs if j.output not in existing]
+    summary = Summary(planned=len(jobs) + len(clashes), manifest=manifest_p, notes=notes)
     summary.skipped = len(jobs) - len(pending)
     stages = _stage_names()
     wall = np.zeros(len(stages), np.int64)
@@ -508,34 +762,38 @@ def convert(
     size = chunk_size or max(32, 64 * (workers or os.cpu_count() or 1))
     run = (runner or LocalRunner)(src_p, dst_p, options, workers)
 
-    manifest_p.parent.mkdir(parents=True, exist_ok=True)
-    journal = open(manifest_p, "a", encoding="utf-8", errors="surrogateescape")
+    try:
+        manifest_p.parent.mkdir(parents=True, exist_ok=True)
+        journal = open(manifest_p, "a", encoding="utf-8", errors="surrogateescape")
+    except OSError as e:
+        raise ConvertError(f"{manifest_p}: cannot write the manifest: {_os_reason(e)}") from e
 
     def log(source: str, rec: Record) -> None:
         this_run[source] = rec
-        journal.write(_record_json(source, rec) + "\n")
+        journal.write(_record_json(source, rec, ow_id if rec[1] == "ok" else None) + "\n")
 
     def fail(source: str, reason: str) -> None:
         summary.failed += 1
         if len(summary.failures) < 100:
             summary.failures.append((source, reason))
 
-    for source, output, reason in clashes:
-        log(source, (output, "failed", None, reason))
-        fail(source, reason)
-
     bar = _Progress(len(pending), progress)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
         if stop.is_set():  # a second Ctrl-C leaves at once (outputs are still all-or-nothing)
+            run.abandon()
             raise KeyboardInterrupt
         stop.set()
         run.cancel()
 
     previous = _install_handlers(on_signal)
     finished = 0  # jobs with an outcome (not cancelled)
+    error: Optional[OSError] = None
     try:
+        for source, output, reason in clashes:
+            log(source, (output, "failed", None, reason))
+            fail(source, reason)
         for chunk, (status, events, reasons, nanos, cpu_nanos) in run.run(_chunks(pending, size)):
             failed = 0
             finished += int((status != 3).sum())
@@ -557,15 +815,37 @@ def convert(
         summary.interrupted = finished < len(pending)  # stopped by a signal before the end
     except KeyboardInterrupt:
         summary.interrupted = True
+        run.abandon()
+    except OSError as e:  # the journal cannot be written (disk full, file too large, ...)
+        error = e
         run.cancel()
     finally:
         _restore_handlers(previous)
         bar.close()
-        journal.close()
+        try:
+            journal.close()
+        except OSError as e:
+            error = error or e
     summary.seconds = time.perf_counter() - start
     summary.stage_seconds = {s: float(v) / 1e9 for s, v in zip(stages, wall)}
     summary.stage_cpu_seconds = {s: float(v) / 1e9 for s, v in zip(stages, cpu)}
-    _compact_manifest(manifest_p, jobs, clashes, earlier, this_run, existing)
+
+    tagged: set = set()
+    if ow_id is not None:
+        tagged = replaced | {src for src, rec in this_run.items() if rec[1] == "ok"}
+        complete = error is None and not summary.interrupted and all(j.source in tagged for j in jobs)
+        summary.overwriting = not (complete and _finish_overwrite(dst_p, ow_id, (k, n)))
+        summary.stale = sum(1 for j in jobs if j.source not in tagged and j.output in existing)
+    try:
+        _compact_manifest(manifest_p, jobs, clashes, earlier, this_run, existing, ow_id if summary.overwriting else None, tagged)
+    except OSError as e:
+        error = error or e
+    if error is not None:
+        where = error.filename or manifest_p
+        raise ConvertError(
+            f"{where}: cannot write the manifest: {_os_reason(error)} "
+            f"(stopped after {summary.converted:,} images; the outputs written are whole, rerun to finish)"
+        ) from error
     return summary
 
 
@@ -581,11 +861,14 @@ def _compact_manifest(
     earlier: Dict[str, Record],
     this_run: Dict[str, Record],
     existing: set,
+    overwrite: Optional[str] = None,
+    tagged: Optional[set] = None,
 ) -> None:
     """Rewrites the manifest with one record per planned source, in plan order: this run's
     record if it has one; else ``ok`` where the output already existed (with the event count of
     an earlier ``ok`` record, if any); else an earlier failure. Sources never attempted are left
-    out. Written atomically."""
+    out. While the overwrite ``overwrite`` is in progress, the ``ok`` records of the sources in
+    ``tagged`` (replaced by it) carry its id. Written atomically."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}-0{_core.temp_suffix()}")
     with open(tmp, "w", encoding="utf-8", errors="surrogateescape") as f:
         for j in jobs:
@@ -599,7 +882,8 @@ def _compact_manifest(
                     rec = old
                 else:
                     continue
-            f.write(_record_json(j.source, rec) + "\n")
+            tag = overwrite if overwrite is not None and rec[1] == "ok" and tagged is not None and j.source in tagged else None
+            f.write(_record_json(j.source, rec, tag) + "\n")
         for source, _output, _reason in clashes:
             f.write(_record_json(source, this_run[source]) + "\n")
     os.replace(tmp, path)

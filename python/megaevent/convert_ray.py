@@ -96,7 +96,11 @@ def convert_ray(
     if cpus_per_task < 1:
         raise ConvertError(f"cpus_per_task must be >= 1, got {cpus_per_task}")
     if not ray.is_initialized():
-        ray.init(address=address)
+        try:
+            ray.init(address=address)
+        except (ConnectionError, OSError, RuntimeError, ValueError) as e:  # no cluster there, or a bad address
+            where = address if address is not None else "a new local instance"
+            raise ConvertError(f"Ray at {where}: cannot connect: {e}") from e
 
     def factory(s: Path, d: Path, options: Dict[str, Any], _workers: int) -> Runner:
         return RayRunner(s, d, options, cpus_per_task, max_in_flight)

@@ -5,8 +5,9 @@
     megaevent convert sfxl/ out/ --format npz --variant saccade --saccade-ms 30 --steps 24 --radius 2 --C 0.15
     megaevent convert sfxl/ out/ --shard $SLURM_ARRAY_TASK_ID/64   # one of 64 job-array tasks
 
-Exit status: 0 all converted, 1 some images failed (see the manifest), 2 bad arguments or a
-destination converted with other settings, 130 interrupted (rerun to finish).
+Exit status: 0 all converted, 1 some images failed (see the manifest), 2 bad arguments, a
+destination converted with other settings, or a folder, manifest or cluster that cannot be used,
+130 interrupted (rerun to finish).
 """
 
 from __future__ import annotations
@@ -116,6 +117,10 @@ def run(args: argparse.Namespace) -> int:
             summary = convert(src, dst, settings, workers=args.workers, **common)
     except ConvertError as e:
         print(f"megaevent convert: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a file system error the library did not word (the path is in it)
+        where = f"{e.filename}: " if e.filename is not None else ""
+        print(f"megaevent convert: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     print(summary.describe(), file=sys.stderr)
     return summary.exit_code()
