@@ -6,10 +6,11 @@
     ...     for batch in rec.iter_windows(50_000, "accumulate"):
     ...         batch.frames, batch.t_start, batch.n_events
 
-Formats (by extension): Prophesee RAW EVT 2.0 / 3.0 and DAT, AEDAT 4.0 and 2.0 and text
-(decoded by eventcv); HDF5 in the Prophesee, NSAVP, DSEC and plain layouts (h5py); ROS1 bags
-with ``dvs_msgs/EventArray`` or ``event_camera_msgs/EventPacket`` (rosbags, EVT payloads
-decoded by eventcv); NumPy ``.npy``/``.npz``. See ``sources.py`` for what each one states.
+Formats (by extension): Prophesee RAW EVT 2.0 / 3.0 and DAT, AEDAT 4.0 and text (decoded by
+eventcv), AEDAT 2.0 (DAVIS addresses, decoded with NumPy); HDF5 in the Prophesee, NSAVP, DSEC
+and plain layouts (h5py); ROS1 bags with ``dvs_msgs/EventArray`` or
+``event_camera_msgs/EventPacket`` (rosbags, EVT payloads decoded by eventcv); NumPy
+``.npy``/``.npz``. See ``sources.py`` for what each one states.
 """
 
 from .errors import MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsortedEventsError, UnsupportedFormatError

@@ -13,7 +13,7 @@ import struct
 import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import BinaryIO, Dict, Optional, Tuple
 
 from .errors import RecordingError, TruncatedFileError, UnsupportedFormatError
 
@@ -27,9 +27,10 @@ _PLUGIN_HINTS = (
 )
 
 
-def _header_lines(data: bytes, marker: bytes) -> Tuple[int, Dict[str, str], bool]:
-    """Byte length of the leading lines that start with ``marker``, their ``key value`` pairs,
-    and whether the last of them runs to the end of the file without a newline."""
+def _header_lines(data: bytes, marker: bytes, end: str = "end") -> Tuple[int, Dict[str, str], bool]:
+    """Byte length of the leading lines that start with ``marker`` (up to and including the line
+    ``end``, after which even a ``marker`` byte is payload), their ``key value`` pairs, and whether
+    the last of them runs to the end of the file without a newline."""
     pos, fields = 0, {}
     unterminated = False
     while pos < len(data) and data[pos:pos + len(marker)] == marker:
@@ -42,14 +43,29 @@ def _header_lines(data: bytes, marker: bytes) -> Tuple[int, Dict[str, str], bool
         if text:
             key, _, value = text.partition(" ")
             fields.setdefault(key.rstrip(":").lower(), value.strip())
-        if text == "end":
+        if text.lower() == end.lower():
             break
     return pos, fields, unterminated
 
 
-def _geometry(text: str) -> Optional[SensorSize]:
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    return (int(m.group(1)), int(m.group(2))) if m else None
+def _header_size(path: Path, line: str, width: str, height: str) -> SensorSize:
+    """A stated ``width``/``height`` pair as positive integers, or an error naming the file and line."""
+    try:
+        size = int(width), int(height)
+    except ValueError:
+        raise RecordingError(path, f"the header line {line!r} gives a sensor size that is not two integers") from None
+    if min(size) <= 0:
+        raise RecordingError(path, f"the header line {line!r} gives an empty {size[0]} x {size[1]} sensor")
+    return size
+
+
+def _geometry(path: Path, marker: str, text: str) -> SensorSize:
+    """A ``geometry WxH`` statement; a malformed one is an error, not a file without geometry."""
+    line = f"{marker} geometry {text}"
+    m = re.fullmatch(r"\s*(\S+?)\s*[xX]\s*(\S+)\s*", text)
+    if not m:
+        raise RecordingError(path, f"the header line {line!r} is not WIDTHxHEIGHT")
+    return _header_size(path, line, m.group(1), m.group(2))
 
 
 @dataclass(frozen=True)
@@ -93,11 +109,11 @@ def read_raw_header(path: Path, head: int = 1 << 16) -> RawHeader:
         encoding = {"EVT2": "evt2", "EVT3": "evt3", "EVT21": "evt21", "EVT2.1": "evt21"}.get(name)
     if encoding is None:
         raise UnsupportedFormatError(path, f"the RAW header names no known encoding (evt={evt!r}, format={fmt!r}); EVT 2.0, 2.1 and 3.0 are read")
-    geometry = _geometry(fields["geometry"]) if "geometry" in fields else None
+    geometry = _geometry(path, "%", fields["geometry"]) if "geometry" in fields else None
     if geometry is None and fmt:
         opts = dict(kv.split("=", 1) for kv in fmt.split(";")[1:] if "=" in kv)
         if "width" in opts and "height" in opts:
-            geometry = (int(opts["width"]), int(opts["height"]))
+            geometry = _header_size(path, f"% format {fmt}", opts["width"], opts["height"])
     header = RawHeader(encoding, geometry, n, size - n, fields)
     rest = header.payload_bytes % header.word_bytes
     if rest:
@@ -127,9 +143,9 @@ def read_dat_header(path: Path) -> DatHeader:
     event_bytes = data[n + 1]  # data[n] is the event type (0 = CD)
     if event_bytes == 0:
         raise RecordingError(path, "the DAT header gives an event size of 0 bytes")
-    geometry = _geometry(fields["geometry"]) if "geometry" in fields else None
+    geometry = _geometry(path, "%", fields["geometry"]) if "geometry" in fields else None
     if geometry is None and "width" in fields and "height" in fields:
-        geometry = (int(fields["width"]), int(fields["height"]))
+        geometry = _header_size(path, f"% Width {fields['width']} / % Height {fields['height']}", fields["width"], fields["height"])
     payload = size - n - 2
     if payload % event_bytes:
         raise TruncatedFileError(path, f"the DAT payload of {payload} bytes ends {payload % event_bytes} byte(s) into a "
@@ -197,7 +213,53 @@ def read_aedat4_header(path: Path) -> Aedat4Header:
                                                "the file is truncated")
             pos += 8 + psize
             packets += 1
+        if 0 <= dtp < size and not _aedat4_table_whole(f, dtp, size, compression):
+            raise TruncatedFileError(path, f"the file ends inside its packet data table (from byte {dtp} of {size}): it is truncated")
     return Aedat4Header(geometry, compression, dtp, packets)
+
+
+def _aedat4_table_whole(f: BinaryIO, start: int, size: int, compression: int) -> bool:
+    """Whether the trailing data table (a size-prefixed FlatBuffer, compressed as the packets are)
+    ends within the file. Only its framing is walked (block sizes, end marks), nothing is
+    decompressed; a table that does not look like its compression's frame is left to the decoder."""
+    def at(pos: int, n: int) -> bytes:
+        f.seek(pos)
+        return f.read(n)
+
+    if compression == 0:  # uncompressed: uint32 size prefix
+        head = at(start, 4)
+        return len(head) == 4 and start + 4 + struct.unpack("<I", head)[0] <= size
+    if compression in (1, 2):  # LZ4 frame: magic, FLG, BD, [content size], [dict id], HC, blocks, end mark, [checksum]
+        head = at(start, 6)
+        if len(head) < 6 or head[:4] != b"\x04\x22\x4d\x18":
+            return len(head) == 6
+        flg = head[4]
+        pos = start + 7 + (8 if flg & 0x08 else 0) + (4 if flg & 0x01 else 0)
+        while True:
+            word = at(pos, 4)
+            if len(word) < 4:
+                return False
+            block = struct.unpack("<I", word)[0] & 0x7FFFFFFF
+            pos += 4
+            if block == 0:
+                return pos + (4 if flg & 0x04 else 0) <= size
+            pos += block + (4 if flg & 0x10 else 0)
+    if compression in (3, 4):  # Zstandard frame: magic, header, blocks (3-byte headers, last-block bit), [checksum]
+        head = at(start, 5)
+        if len(head) < 5 or head[:4] != b"\x28\xb5\x2f\xfd":
+            return len(head) == 5
+        fhd = head[4]
+        single = (fhd >> 5) & 1
+        pos = start + 5 + (0 if single else 1) + (0, 1, 2, 4)[fhd & 3] + ((1 if single else 0), 2, 4, 8)[fhd >> 6]
+        while True:
+            word = at(pos, 3)
+            if len(word) < 3:
+                return False
+            h = int.from_bytes(word, "little")
+            pos += 3 + (1 if (h >> 1) & 3 == 1 else h >> 3)  # an RLE block stores one byte
+            if h & 1:
+                return pos + (4 if (fhd >> 2) & 1 else 0) <= size
+    return True
 
 
 def _aedat4_geometry(info: str) -> Optional[SensorSize]:
@@ -229,8 +291,10 @@ class Aedat2Header:
 def read_aedat2_header(path: Path) -> Aedat2Header:
     """jAER AEDAT 2.0 header (``#`` lines); the payload is 8-byte (address, timestamp) records.
 
-    A header that runs to the end of the file is a file without events (the shared sample is one),
-    not an error: nothing after the header was cut."""
+    The header ends at its ``#End Of ASCII Header`` line: an event after it may start with a
+    ``#`` byte. A file without that line ends its header at the first line without a ``#``. A
+    header whose last line is whole and runs to the end of the file is a file without events (the
+    shared sample is one); one cut inside a line is truncated."""
     with open(path, "rb") as f:
         data = f.read(1 << 20)
     size = path.stat().st_size
@@ -240,7 +304,11 @@ def read_aedat2_header(path: Path) -> Aedat2Header:
     version = first[len(b"#!AER-DAT"):].decode("latin-1")
     if not version.startswith("2"):
         raise UnsupportedFormatError(path, f"AEDAT {version} files are not read; AEDAT 2.0 and 4.0 are")
-    n, fields, _ = _header_lines(data, b"#")
+    n, fields, unterminated = _header_lines(data, b"#", end="End Of ASCII Header")
+    if unterminated and len(data) < size:
+        raise RecordingError(path, f"the AEDAT 2.0 header runs past the first {len(data)} bytes read for it")
+    if unterminated:
+        raise TruncatedFileError(path, "the file ends inside its AEDAT 2.0 '#' header")
     payload = size - n
     if payload % 8:
         raise TruncatedFileError(path, f"the AEDAT 2.0 payload of {payload} bytes ends {payload % 8} byte(s) into an 8-byte event: "

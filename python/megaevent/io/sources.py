@@ -8,14 +8,16 @@ not converted). ``megaevent.io.EventRecording`` adds validation, hot-pixel filte
 
 Which formats are lazy (read window by window, memory bounded by the window, not the file):
 Prophesee RAW EVT 2.0/3.0 (eventcv's sparse byte/time index), HDF5 (binary search on the
-timestamps on disk) and ROS1 bags (message by message). eventcv reads AEDAT and DAT files whole
-when they are opened.
+timestamps on disk) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
+whole when they are opened; AEDAT 2.0 is decoded here, whole, with NumPy.
 """
 
 from __future__ import annotations
 
 import atexit
+import functools
 import os
+import shutil
 import struct
 import tempfile
 import zipfile
@@ -63,7 +65,7 @@ class Source:
 
 
 # --------------------------------------------------------------------------------------------
-# eventcv: Prophesee RAW and DAT, AEDAT 4.0 and 2.0, text
+# eventcv: Prophesee RAW and DAT, AEDAT 4.0, text; AEDAT 2.0 (decoded here)
 
 
 class EventcvSource(Source):
@@ -75,19 +77,18 @@ class EventcvSource(Source):
     _BOUNDS = {"evt2": (2048, 2048), "evt3": (2048, 2048), "dat": (16384, 16384), "aedat4": (32768, 32768), "text": (65536, 65536)}
 
     def __init__(self, path: Path, fmt: str, stated: Optional[SensorSize], *, bound: Optional[SensorSize] = None,
-                 n_events: Optional[int] = None, **options: Any) -> None:
+                 n_events: Optional[int] = None, open_as: Optional[Path] = None, **options: Any) -> None:
         import eventcv
 
         self.path, self.format, self.sensor_size = path, fmt, stated
         bound = bound or self._BOUNDS.get(fmt)
         try:
-            self._reader = eventcv.open(str(path), sensor_size=bound, **options)
+            self._reader = eventcv.open(str(open_as or path), sensor_size=bound, **options)
         except (ValueError, OSError, RuntimeError) as exc:
             raise RecordingError(path, f"eventcv could not open it as {fmt}: {exc}") from None
-        if fmt == "aedat2" and self.sensor_size is None:
-            # eventcv sizes AEDAT 2.0 from the chip the header names (and refuses unknown chips).
-            self.sensor_size = tuple(int(v) for v in self._reader.sensor_size)  # type: ignore[assignment]
         self.n_events = int(self._reader.n_events) if n_events is None else n_events
+        self._last: Optional[int] = None
+        self._cleanup: Optional[Any] = None  # removes what was made for eventcv to open (see open_aedat4)
 
     def time_range(self) -> Optional[Tuple[int, int]]:
         if not self.n_events:
@@ -95,19 +96,58 @@ class EventcvSource(Source):
         first, last = self._reader.time_span("us")
         return int(first), int(last)
 
-    def read(self, t0: int, t1: int) -> np.ndarray:
-        if t1 <= t0 or not self.n_events:
-            return np.zeros(0, ECV_DTYPE)
+    #: How far past ``t1`` a range read first asks eventcv for (µs); doubled until the read is proven whole.
+    _MARGIN_US = 256
+
+    def _slice(self, t0: int, t1: int) -> np.ndarray:
         rows = self._reader.slice(t0_us=int(t0), t1_us=int(min(t1, _END))).numpy()
         if rows.ndim != 2 or rows.shape[1] != 4 or rows.dtype != np.uint64:
             raise RecordingError(self.path, f"eventcv returned {rows.dtype} {rows.shape}, not (N, 4) uint64 rows")
         return np.ascontiguousarray(rows).view(ECV_DTYPE).reshape(-1)
+
+    def read(self, t0: int, t1: int) -> np.ndarray:
+        if t1 <= t0 or not self.n_events:
+            return np.zeros(0, ECV_DTYPE)
+        # eventcv's slice stops at the first TIME word >= its end, and EVT 3.0 TIME_LOW may step
+        # back after it, so events just before the end can be lost. Ask for more and keep the read
+        # only once it holds an event at or past t1: in a time-sorted stream (checked on every read)
+        # nothing after that event is earlier than t1. A read reaching past the last event asks to
+        # the end of the file, where eventcv has nothing to stop at.
+        if self._last is None:
+            self._last = self.time_range()[1]  # type: ignore[index]
+        margin = self._MARGIN_US
+        while True:
+            stop = _END if t1 + margin > self._last else t1 + margin
+            ev = self._slice(t0, stop)
+            t = ev["t"]
+            if stop >= _END or (len(t) and t[-1] >= t1):
+                break
+            margin *= 2
+        i = int(np.searchsorted(t, t1, side="left"))
+        if i < len(t) and bool((t[i:] < t1).any()):  # unsorted: keep through the last early event, so the order check sees it
+            i = int(np.flatnonzero(t < t1)[-1]) + 1
+        return ev[:i]
+
+    def close(self) -> None:
+        if self._cleanup is not None:
+            self._cleanup()
 
 
 def open_raw(path: Path) -> EventcvSource:
     header = read_raw_header(path)
     if header.encoding == "evt21":
         raise UnsupportedFormatError(path, "EVT 2.1 is not decoded by eventcv; convert the file to EVT 3.0 with Metavision")
+    if "end" in header.fields and header.payload_bytes:
+        with open(path, "rb") as f:
+            f.seek(header.header_bytes)
+            lead = f.read(1)
+        if lead == b"%":
+            # eventcv reads every line that starts with '%' as header, even after '% end', and takes
+            # no payload offset: it would silently decode the payload from the wrong byte.
+            raise UnsupportedFormatError(path, f"its {header.encoding.upper()} payload (byte {header.header_bytes}, after '% end') starts "
+                                               "with a '%' byte, which eventcv reads as one more header line, so it would misdecode "
+                                               "every event (it takes no payload offset); read this file with another EVT decoder "
+                                               "(the Metavision SDK, expelliarmus)")
     src = EventcvSource(path, header.encoding, header.geometry)
     src.size_hint = header.size_hint()  # type: ignore[attr-defined]
     src.header = header  # type: ignore[attr-defined]
@@ -123,19 +163,75 @@ def open_aedat4(path: Path) -> EventcvSource:
     header = read_aedat4_header(path)
     if header.geometry is None:
         raise SensorSizeError(path, "the AEDAT 4.0 header describes no polarity-event stream (no EVTS output with sizeX/sizeY)")
-    return EventcvSource(path, "aedat4", header.geometry)
-
-
-def open_aedat2(path: Path, sensor_size: Optional[SensorSize]) -> EventcvSource:
-    header = read_aedat2_header(path)
-    if sensor_size is None and not header.chip:
-        raise SensorSizeError(path, "the AEDAT 2.0 header names no AEChip, so its sensor size is unknown; pass sensor_size=(width, height)")
+    if path.suffix.lower() == ".aedat4":
+        return EventcvSource(path, "aedat4", header.geometry)
+    # eventcv picks its decoder by extension only (it has no format argument) and reads a .aedat
+    # as AEDAT 2.0: hand it a symbolic link named .aedat4 (nothing is copied). eventcv reopens the
+    # path on every slice, so the link lives until the source is closed (or the process exits).
+    tmp = Path(tempfile.mkdtemp(prefix="megaevent-aedat4-"))
+    link = tmp / (path.stem + ".aedat4")
+    remove = functools.partial(shutil.rmtree, tmp, ignore_errors=True)
+    atexit.register(remove)
     try:
-        return EventcvSource(path, "aedat2", None, bound=sensor_size if header.chip is None else None)
-    except RecordingError as exc:
-        if "geometry" in str(exc):
-            raise SensorSizeError(path, f"eventcv knows no sensor size for the chip {header.chip!r}; pass sensor_size=(width, height)") from None
+        os.symlink(path.resolve(), link)
+    except OSError as exc:
+        remove()
+        raise UnsupportedFormatError(path, f"it holds AEDAT 4.0 but is named {path.suffix}, and eventcv chooses its decoder by "
+                                           f"extension; no symbolic link could be made ({exc}): rename it to .aedat4") from None
+    try:
+        src = EventcvSource(path, "aedat4", header.geometry, open_as=link)
+    except BaseException:
+        remove()
         raise
+    src._cleanup = remove
+    return src
+
+
+#: DAVIS chips of jAER's AEChip class names and their sensors, as eventcv names them (a substring
+#: of the lower-cased class name). Other DAVIS chips (Davis640, DavisBaseCamera) need sensor_size.
+_DAVIS_SIZES = (("davis346", (346, 260)), ("davis240", (240, 180)), ("davis208", (208, 192)), ("davis128", (128, 128)))
+#: jAER chips whose addresses are not laid out as a DAVIS's: refused rather than misread.
+_NON_DAVIS = ("dvs128", "tmpdiff128")
+_AEDAT2_RECORD = np.dtype([("a", ">u4"), ("t", ">u4")])
+
+
+def open_aedat2(path: Path, sensor_size: Optional[SensorSize]) -> ArraySource:
+    """jAER AEDAT 2.0, decoded here in NumPy (eventcv takes an event starting with a ``#`` byte
+    for a header line and silently drops events off the size it decodes with). Addresses follow
+    the DAVIS layout as eventcv reads it: bit 31 marks APS/IMU samples and bit 10 external
+    events (both skipped), y in bits 22-30 counted from the bottom (flipped to top-down here with
+    the sensor height), x in bits 12-21, polarity in bit 11; timestamps are a 32-bit µs counter,
+    unwrapped where it steps back by more than half its range."""
+    header = read_aedat2_header(path)
+    chip = (header.chip or "").lower()
+    if any(k in chip for k in _NON_DAVIS):
+        raise UnsupportedFormatError(path, f"the AEDAT 2.0 file is from a {header.chip}, whose address layout is not read; "
+                                           "only the DAVIS family is")
+    stated = next((size for key, size in _DAVIS_SIZES if key in chip), None)
+    if stated is not None and sensor_size is not None and tuple(sensor_size) != stated:
+        raise SensorSizeError(path, f"the file states a {stated[0]} x {stated[1]} sensor but sensor_size={tuple(sensor_size)} was given")
+    size = stated or sensor_size
+    if size is None:
+        what = f"names the chip {header.chip!r}, whose sensor size is not known" if header.chip else "names no AEChip, so its sensor size is unknown"
+        raise SensorSizeError(path, f"the AEDAT 2.0 header {what}; pass sensor_size=(width, height)")
+    w, h = int(size[0]), int(size[1])
+    rec = np.fromfile(path, _AEDAT2_RECORD, count=header.n_events, offset=header.header_bytes)
+    if len(rec) != header.n_events:
+        raise TruncatedFileError(path, f"read {len(rec)} of the {header.n_events} AEDAT 2.0 events the file size implies")
+    a, t = rec["a"], rec["t"].astype(np.int64)
+    if len(t) > 1:  # every record's timestamp counts toward the wrap, as the counter runs for all of them
+        t[1:] += np.cumsum(t[:-1] - t[1:] > 1 << 31) << 32
+    keep = (a >> 31 == 0) & ((a >> 10) & 1 == 0)
+    a, t = a[keep], t[keep]
+    x, y_up = (a >> 12) & 0x3FF, (a >> 22) & 0x1FF
+    off = (x >= w) | (y_up >= h)
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise SensorSizeError(path, f"an event at t={int(t[i])} µs (x={int(x[i])}, y={int(y_up[i])} counted from the bottom) lies outside "
+                                    f"the {w} x {h} sensor; the sensor size is wrong for this file")
+    events = np.empty(len(a), EVENT_DTYPE)
+    events["x"], events["y"], events["t"], events["p"] = x, (h - 1) - y_up.astype(np.int64), t, (a >> 11) & 1
+    return ArraySource(events, path, "aedat2", stated)
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,7 +298,10 @@ def _open_numpy(path: Path) -> ArraySource:
     with data:
         keys = set(data.files)
         if {"x", "y", "t", "p"} <= keys:
-            events = _structured({k: data[k] for k in "xytp"})
+            columns = {k: data[k] for k in "xytp"}
+            if columns["t"].dtype.kind == "f":  # refused before _structured's int64 cast would truncate it
+                raise RecordingError(path, "t is floating point; give integer microseconds")
+            events = _structured(columns)
         elif len(keys) == 1 or "event_data" in keys:
             arr = data["event_data" if "event_data" in keys else keys.pop()]
             if arr.dtype.names is None:
@@ -211,7 +310,10 @@ def _open_numpy(path: Path) -> ArraySource:
         else:
             raise RecordingError(path, f"the .npz holds {sorted(data.files)}; expected x, y, t, p or one structured array")
         if "sensor_size" in keys:
-            stated = tuple(int(v) for v in data["sensor_size"])  # type: ignore[assignment]
+            given = np.asarray(data["sensor_size"]).reshape(-1)
+            if len(given) not in (2, 3) or not np.all(np.equal(np.mod(given, 1), 0)):  # (W, H) or tonic's (W, H, polarities)
+                raise RecordingError(path, f"sensor_size holds {given.tolist()}; expected (width, height) or (width, height, 2)")
+            stated = (int(given[0]), int(given[1]))
         elif "resolution" in keys:  # the I2E fork's convention: [H, W]
             h, w = (int(v) for v in data["resolution"])
             stated = (w, h)
@@ -382,7 +484,10 @@ class Hdf5Source(Source):
         return t_us * (1_000 // k) if k <= 1_000 else -(-t_us // (k // 1_000))
 
     def _t_at(self, i: int) -> int:
-        v = self._tds[i]
+        try:
+            v = self._tds[i]
+        except OSError as exc:  # a damaged chunk: say which file and where
+            raise RecordingError(self.path, f"reading the timestamp of event {i} failed: {exc}") from None
         return int(v["t"] if self._compound is not None else v)
 
     def _search(self, t_native: int) -> int:
@@ -405,7 +510,10 @@ class Hdf5Source(Source):
 
     def read_index(self, i0: int, i1: int) -> np.ndarray:
         if self._compound is not None:
-            rec = self._compound[i0:i1]
+            try:
+                rec = self._compound[i0:i1]
+            except OSError as exc:
+                raise RecordingError(self.path, f"reading events {i0}..{i1} failed: {exc}") from None
             if self.time_unit == "us" and not self._offset_us:
                 return rec
             return _structured({"x": rec["x"], "y": rec["y"], "t": self._to_us(rec["t"]), "p": rec["p"]})
@@ -543,6 +651,7 @@ class BagSource(Source):
         encoding: Optional[str] = None
         size: Optional[Tuple[int, int]] = None
         evt = "3.0"
+        first = True  # before the first payload byte
         with os.fdopen(fd, "wb") as out:
             for _, stamp, raw in self._messages():
                 try:
@@ -557,7 +666,14 @@ class BagSource(Source):
                     out.write(f"% evt {evt}\n% end\n".encode())
                 elif msg.encoding != encoding:
                     raise UnsupportedFormatError(self.path, f"packet encodings change from {encoding!r} to {msg.encoding!r}")
-                out.write(memoryview(np.ascontiguousarray(msg.events)))
+                payload = np.ascontiguousarray(msg.events)
+                if first and len(payload):
+                    first = False
+                    if payload[0] == 0x25:
+                        # eventcv would read a leading '%' byte as a header line (it takes no payload
+                        # offset): lead with an OTHERS word, which decoders skip and sets no state.
+                        out.write(b"\x00\xe0" if evt == "3.0" else b"\x00\x00\x00\xe0")
+                out.write(memoryview(payload))
             if encoding is None:
                 out.write(b"% evt 3.0\n% end\n")
         self._spool = EventcvSource(self._tmp, "evt3" if evt == "3.0" else "evt2", None)
