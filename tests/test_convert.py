@@ -128,6 +128,24 @@ def test_rerun_skips_finished_outputs_and_removes_only_its_own_stale_temp_files(
     assert len(manifest(dst / "manifest.jsonl")) == 6
 
 
+def test_names_up_to_the_file_system_limit_convert_and_their_leftovers_are_swept(tmp_path: Path) -> None:
+    # The temporary name adds about 25 bytes: names past ~230 bytes used to fail to write.
+    long = "@" + "7" * 240 + "@"  # 242 bytes, 246 as .png: within the 255 a name may have
+    src = tree(tmp_path / "src", {f"{long}.jpg": jpeg(1), "short.jpg": jpeg(2)})
+    dst = tmp_path / "out"
+    summary = convert(src, dst, SMALL, progress=False)
+    assert (summary.converted, summary.failed) == (2, 0), summary.failures
+    assert (dst / f"{long}.png").is_file()
+    # A kill mid-write leaves a temporary named from the shortened stem; a rerun sweeps it.
+    (dst / f"{long}.png").unlink()
+    stale = dst / f".{_core.temp_stem(long + '.png')}.4242-7{TEMP}"
+    stale.write_bytes(b"\x89PNG half")
+    assert len(stale.name) <= 255
+    summary = convert(src, dst, SMALL, progress=False)
+    assert (summary.converted, summary.skipped) == (1, 1)
+    assert not stale.exists() and temps(dst) == []
+
+
 def _start(src: Path, dst: Path, *extra: str) -> subprocess.Popen:
     # Large outputs and one worker make each image take long enough to stop the run mid-way.
     cmd = [sys.executable, "-m", "megaevent", "convert", str(src), str(dst), "--size", "1024", "--workers", "1", "--no-progress", *extra]

@@ -734,8 +734,15 @@ def convert(
     mine = {j.output for j in jobs}
     if manifest_p.parent.resolve() == dst_real:
         mine.add(manifest_p.name)
+    # A long output name's temporaries carry a shortened stem of it (see _core.temp_stem).
+    stems = {}
+    for out in mine:
+        head, _, base = out.rpartition("/")
+        stem = _core.temp_stem(base) if len(os.fsencode(base)) > 200 else base
+        if stem != base:
+            stems[f"{head}/{stem}" if head else stem] = out
     for target, tmp in temps:
-        if target in mine:  # leftovers of a killed run on this shard's outputs (and manifest)
+        if stems.get(target, target) in mine:  # leftovers of a killed run on this shard's outputs (and manifest)
             tmp.unlink(missing_ok=True)
     tags: Dict[str, str] = {}
     try:

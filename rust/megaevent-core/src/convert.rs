@@ -358,11 +358,38 @@ as_bytes!(as_bytes_i8, i8);
 
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// The temporary name of `dst`: `.{name}.{pid}-{n}.megaevent-tmp` in the same folder, so the
-/// rename never crosses file systems and the driver can tell which output a leftover belongs to.
+/// Longest output name whose temporary name keeps it whole: the temporary adds up to 44 bytes
+/// (a dot, `.{pid}-{n}` and the suffix) and a name may have 255.
+const TEMP_NAME_WHOLE: usize = 255 - 48;
+
+/// The name a temporary file of `name` is made from: `name` itself, or, for a name too long to
+/// take the temporary's additions, its first 180 bytes, `~` and a hash of the whole name (so
+/// the driver can still tell which output a leftover belongs to).
+pub fn temp_stem(name: &std::ffi::OsStr) -> OsString {
+    let bytes = name.as_encoded_bytes();
+    if bytes.len() <= TEMP_NAME_WHOLE {
+        return name.to_owned();
+    }
+    // FNV-1a: stable across builds and platforms, unlike the std hasher.
+    let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+    // Cut at a character boundary of a UTF-8 name, else right after an ASCII byte.
+    let cut = match std::str::from_utf8(bytes) {
+        Ok(s) => (0..=180).rev().find(|&i| s.is_char_boundary(i)),
+        Err(_) => (1..=180).rev().find(|&i| bytes[i - 1].is_ascii()),
+    };
+    // SAFETY: `OsStr` may be split right after any valid UTF-8 substring, which a char boundary
+    // and an ASCII byte both end.
+    let mut stem = unsafe { std::ffi::OsStr::from_encoded_bytes_unchecked(&bytes[..cut.unwrap_or(0)]) }.to_owned();
+    stem.push(format!("~{hash:016x}"));
+    stem
+}
+
+/// The temporary name of `dst`: `.{stem}.{pid}-{n}.megaevent-tmp` in the same folder (see
+/// [`temp_stem`]), so the rename never crosses file systems and the driver can tell which output
+/// a leftover belongs to.
 pub fn temp_path(dst: &Path) -> PathBuf {
     let mut name = OsString::from(".");
-    name.push(dst.file_name().unwrap_or_default());
+    name.push(temp_stem(dst.file_name().unwrap_or_default()));
     name.push(format!(".{}-{}{TEMP_SUFFIX}", std::process::id(), TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)));
     dst.with_file_name(name)
 }
@@ -405,6 +432,22 @@ mod tests {
     use super::*;
     use crate::i2e::{Published, Saccade};
     use crate::imaging::jpeg::encode_jpeg;
+
+    #[test]
+    fn outputs_with_names_up_to_the_limit_are_written_atomically() {
+        // 255 bytes is the longest name most file systems take; the temporary adds ~25.
+        let dir = std::env::temp_dir().join(format!("megaevent-longname-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["a".repeat(207), "b".repeat(251) + ".png", "é".repeat(125) + ".png"] {
+            let dst = dir.join(&name);
+            write_atomic(&dst, b"data", false).unwrap();
+            assert_eq!(std::fs::read(&dst).unwrap(), b"data", "{} bytes", name.len());
+            let stem = temp_stem(std::ffi::OsStr::new(&name));
+            assert!(temp_path(&dst).file_name().unwrap().len() <= 255);
+            assert_eq!(stem == *name, name.len() <= TEMP_NAME_WHOLE);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     fn scene(w: usize, h: usize) -> Vec<u8> {
         (0..w * h)

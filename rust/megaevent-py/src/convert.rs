@@ -181,6 +181,13 @@ pub fn temp_suffix() -> &'static str {
     convert::TEMP_SUFFIX
 }
 
+/// The name the temporary files of an output named `name` are made from (`name` itself unless
+/// it is too long to take the temporary's additions).
+#[pyfunction]
+pub fn temp_stem(name: std::ffi::OsString) -> std::ffi::OsString {
+    convert::temp_stem(&name)
+}
+
 fn rgb_array<'py>(py: Python<'py>, img: RgbImage) -> PyResult<Bound<'py, PyUntypedArray>> {
     let shape = [img.height, img.width, 3];
     Ok(PyArray1::from_vec(py, img.data).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?)

@@ -26,6 +26,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(convert::convert_batch, m)?)?;
     m.add_function(wrap_pyfunction!(convert::convert_stages, m)?)?;
     m.add_function(wrap_pyfunction!(convert::temp_suffix, m)?)?;
+    m.add_function(wrap_pyfunction!(convert::temp_stem, m)?)?;
     m.add_function(wrap_pyfunction!(convert::decode_image, m)?)?;
     m.add_function(wrap_pyfunction!(convert::resize_image, m)?)?;
     m.add_function(wrap_pyfunction!(convert::encode_png, m)?)?;
