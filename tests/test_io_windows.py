@@ -119,3 +119,16 @@ def test_fixed_hot_pixel_list_drops_those_pixels(tmp_path: Path, events_dir: Pat
         frames_ = np.concatenate([b.frames for b in rec.iter_windows(50_000, "histogram")])
     assert len(kept) == len(ev) - np.isin(ev["y"].astype(int) * 320 + ev["x"], top).sum()
     assert frames_.sum(axis=(0, 1)).reshape(-1)[top].sum() == 0
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(batch_size=0), "batch_size must be a positive whole number"),
+    (dict(batch_size=-1), "batch_size must be a positive whole number"),
+    (dict(batch_size=2.5), "batch_size must be a positive whole number"),
+    (dict(representation="voxel", bins=0), "bins must be a positive integer"),
+])
+def test_bad_batch_sizes_and_bin_counts_are_refused_before_reading(kwargs, message):
+    # A batch size of -1 rendered nothing without a word; bins=0 divided by zero sizing batches.
+    ev = make_events([0, 1, 2], [0, 0, 0], [0, 60_000, 120_000], [1, 0, 1])
+    with pytest.raises(ValueError, match=message):
+        next(EventRecording(ev, (4, 4)).iter_windows(50_000, **kwargs))

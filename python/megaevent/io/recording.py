@@ -20,6 +20,7 @@ from typing import Any, Iterator, List, NamedTuple, Optional, Sequence, Tuple, U
 import numpy as np
 
 from .. import frames as _frames
+from .._numbers import integer as _integer
 from ..events import EVENT_DTYPE
 from .errors import SensorSizeError, UnsortedEventsError
 from .headers import SensorSize
@@ -264,15 +265,16 @@ class EventRecording:
         ``megaevent.frames.render(events of window k, ..., t_end=window end)``. With
         ``prefetch`` the next batch is read while the current one renders (the kernels release
         the GIL). An empty window renders as the representation's empty frame."""
-        if representation not in _frames.REPRESENTATIONS:
-            raise ValueError(f"unknown representation {representation!r}; choose one of {_frames.REPRESENTATIONS}")
+        # Checked before any reading: a zero bin count would divide by zero sizing the batches.
+        _frames._representation(representation, percentile, max_window_ms, bins, tau_us)
+        if batch_size is not None and not (_integer(batch_size) or 0) >= 1:
+            raise ValueError(f"batch_size must be a positive whole number, got {batch_size!r}")
         cut = None
         if windows is None:
             windows = self.windows(window_us, stride_us, start_us, stop_us, keep_partial)
             cut = stop_us if keep_partial else None
         windows = _window_table(windows)
-        if batch_size is None:
-            batch_size = self._default_batch(windows, representation, bins)
+        batch_size = self._default_batch(windows, representation, bins) if batch_size is None else int(batch_size)
         params = dict(percentile=percentile, max_window_ms=max_window_ms, bins=bins, tau_us=tau_us)
         bounds = list(range(0, len(windows), batch_size))
 
