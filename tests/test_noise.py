@@ -81,3 +81,26 @@ def test_noise_transform_gives_consecutive_indices_across_calls():
     ev = synthetic_stream((12, 9), duration_us=200_000, rate_hz=2e5, seed=1)
     pipeline = Compose([ToFrame((12, 9), window_us=50_000), Noise("paper", seed=1)])
     np.testing.assert_array_equal(pipeline(ev), noise.inject_noise(frames.render_windows(ev, (12, 9)), "paper", seed=1))
+
+
+def test_swap_polarity_swaps_red_and_blue_of_a_seeded_share_of_items_whatever_the_batching():
+    from megaevent.transforms import SwapPolarity
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (400, 3, 2, 3), dtype=np.uint8)
+    whole = SwapPolarity(p=0.5, seed=7)(frames)
+    # Each item is either untouched or has channels 0 and 2 exchanged, green kept.
+    kept = np.all(whole == frames, axis=(1, 2, 3))
+    swapped = np.all(whole == frames[..., ::-1], axis=(1, 2, 3))
+    assert np.all(kept | swapped) and np.array_equal(whole[..., 1], frames[..., 1])
+    assert 150 < swapped.sum() < 250  # p = 0.5 over 400 items: 200 ± 10 standard deviations of 10
+    # The same decisions in batches of 7 and one item at a time (indices advance per item).
+    split = SwapPolarity(p=0.5, seed=7)
+    assert np.array_equal(np.concatenate([split(frames[i:i + 7]) for i in range(0, 400, 7)]), whole)
+    one = SwapPolarity(p=0.5, seed=7)
+    assert np.array_equal(np.stack([one(f) for f in frames]), whole)
+    assert not np.array_equal(SwapPolarity(p=0.5, seed=8)(frames), whole)
+    assert np.array_equal(SwapPolarity(p=0.0)(frames), frames)
+    assert np.array_equal(SwapPolarity(p=1.0)(frames), frames[..., ::-1])
+    with pytest.raises(ValueError, match="p must lie in"):
+        SwapPolarity(p=1.5)

@@ -8,6 +8,7 @@ from typing import Any, Callable, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import frames
+from ._numbers import seeds
 from .noise import NoiseParams, inject_noise
 
 
@@ -60,4 +61,34 @@ class Noise:
         return inject_noise(frame, self.params, self.seed, first_index=index)
 
 
-__all__ = ["Compose", "Noise", "ToFrame"]
+@dataclass
+class SwapPolarity:
+    """Polarity inversion of brief §4: swaps the red (ON) and blue (OFF) channels of
+    ``(H, W, 3)`` or ``(N, H, W, 3)`` accumulate or countmask frames, each with probability
+    ``p``. Item ``i`` decides from ``(seed, i)``, so a run is reproducible and does not depend on
+    how items are batched; indices advance like :class:`Noise`'s, or pass ``index``."""
+
+    p: float = 0.5
+    seed: int = 0
+    _calls: int = field(default=0, repr=False)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= float(self.p) <= 1.0:
+            raise ValueError(f"p must lie in [0, 1], got {self.p!r}")
+
+    def __call__(self, frame: np.ndarray, index: Optional[int] = None) -> np.ndarray:
+        frame = np.asarray(frame)
+        if frame.ndim not in (3, 4) or frame.shape[-1] != 3:
+            raise ValueError(f"SwapPolarity needs (H, W, 3) or (N, H, W, 3) frames, got shape {frame.shape}")
+        count = len(frame) if frame.ndim == 4 else 1
+        if index is None:
+            index, self._calls = self._calls, self._calls + count
+        seed, first = seeds(self.seed, index, count)
+        swap = np.array([np.random.default_rng([seed, first + i]).random() < self.p for i in range(count)])
+        out = frame.copy()
+        items = out.reshape((count,) + frame.shape[-3:])
+        items[swap] = items[swap][..., ::-1]  # R G B -> B G R
+        return out
+
+
+__all__ = ["Compose", "Noise", "SwapPolarity", "ToFrame"]
