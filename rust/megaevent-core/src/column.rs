@@ -107,12 +107,18 @@ impl<'a> Column<'a> {
     /// An error for a uint64 timestamp past i64::MAX. Kernels read times as i64, where such a
     /// time would saturate and land its event in the wrong window or voxel bin.
     pub fn check_times(&self) -> Result<()> {
-        if self.dtype == Dtype::U64 {
-            if let Some(i) = (0..self.len).find(|&i| read_as!(self, i, u64) > i64::MAX as u64) {
-                return Err(Error::invalid(format!("t[{i}] = {} µs does not fit an int64 timestamp", read_as!(self, i, u64))));
-            }
+        if self.dtype != Dtype::U64 || self.len == 0 {
+            return Ok(());
         }
-        Ok(())
+        // The OR of every time, branch-free; the offender is looked for only when its top bit is set.
+        let first = self.bytes[self.offset..].as_ptr();
+        // SAFETY: `Column::new` checked that every record's 8 bytes lie inside `bytes`.
+        let high = (0..self.len).fold(0u64, |acc, i| acc | unsafe { first.add(i * self.stride).cast::<u64>().read_unaligned() });
+        if high >> 63 == 0 {
+            return Ok(());
+        }
+        let i = (0..self.len).find(|&i| read_as!(self, i, u64) > i64::MAX as u64).expect("a time has its top bit set");
+        Err(Error::invalid(format!("t[{i}] = {} µs does not fit an int64 timestamp", read_as!(self, i, u64))))
     }
 
     /// Value of record `i` widened to i64 (u64 beyond i64::MAX saturates).
@@ -247,9 +253,6 @@ impl<'a> Events<'a> {
         if y.len() != n || p.len() != n || t_len != n {
             return Err(Error::Length(format!("fields have different lengths: x {n}, y {}, t {t_len}, p {}", y.len(), p.len())));
         }
-        if let Some(t) = t {
-            t.check_times()?;
-        }
         Ok(Events { x, y, t, p })
     }
 
@@ -262,8 +265,12 @@ impl<'a> Events<'a> {
     }
 
     /// Timestamps, or an error for kernels that need them.
+    /// Checked for uint64 times past i64 here, where a kernel is about to read them (the count
+    /// kernels never do, and skip that pass).
     pub fn times(&self) -> Result<Column<'a>> {
-        self.t.ok_or_else(|| Error::invalid("this representation needs timestamps, but the events have no 't' field"))
+        let t = self.t.ok_or_else(|| Error::invalid("this representation needs timestamps, but the events have no 't' field"))?;
+        t.check_times()?;
+        Ok(t)
     }
 
     pub fn slice(&self, start: usize, end: usize) -> Events<'a> {

@@ -74,8 +74,11 @@ pub fn windows(t: &Column, spec: WindowSpec) -> Result<Vec<Window>> {
             spec.duration_us, spec.stride_us
         )));
     }
-    t.check_times()?;
     check_sorted(t)?;
+    // Sorted as saturated i64, a uint64 column can only hold a time past i64::MAX at its end.
+    if !t.is_empty() && t.get(t.len() - 1) == i64::MAX {
+        t.check_times()?;
+    }
     let (start, stop) = match (t.is_empty(), spec.start_us, spec.stop_us) {
         (_, Some(a), Some(b)) => (a, b),
         (true, _, _) => return Ok(Vec::new()),
