@@ -14,25 +14,13 @@ from typing import Any, Dict, Iterable, Iterator, List, Tuple
 
 import pytest
 
-from megaevent import _core
 from megaevent import convert as conv
 from megaevent.cli import main
 from megaevent.convert import SETTINGS_FILE, ConvertError, Job, LocalRunner, Runner, Settings, convert
-from megaevent.samples import scene
+from test_convert import jpeg, tree  # the sibling module's image and folder makers
 
 SMALL = Settings(size=(40, 30))
 NEW = Settings(size=(40, 30), seed=1, training=True)  # other bytes than SMALL
-
-
-def jpeg(seed: int) -> bytes:
-    return _core.encode_jpeg(scene(seed, 60, 80), 90)
-
-
-def tree(root: Path, files: Dict[str, bytes]) -> Path:
-    for rel, data in files.items():
-        (root / rel).parent.mkdir(parents=True, exist_ok=True)
-        (root / rel).write_bytes(data)
-    return root
 
 
 def records(path: Path) -> List[dict]:
