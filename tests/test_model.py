@@ -263,11 +263,24 @@ def test_model_preprocess_uses_the_stats_and_size_that_travel_with_the_model():
         (np.zeros((32, 32, 4), np.uint8), r"expected H x W x 3, got shape \(32, 32, 4\)"),
         (np.zeros((32, 32), np.uint8), "H x W x 3 or B x H x W x 3"),
         ([], "no frames"),
+        (np.zeros((0, 10, 10, 3), np.uint8), r"no frames given \(a batch of shape \(0, 10, 10, 3\)\)"),
+        (torch.zeros(0, 10, 10, 3, dtype=torch.uint8), "no frames given"),
     ],
 )
 def test_preprocess_rejects_bad_frames(frames, match):
     with pytest.raises(ValueError, match=match):
         preprocess(frames)
+    with pytest.raises(ValueError, match=match):
+        tiny().preprocess(frames)
+
+
+def test_model_preprocess_passes_an_explicit_size_on_and_refuses_zero():
+    model, frame = tiny(image_size=56), np.zeros((20, 30, 3), np.uint8)
+    assert model.preprocess(frame).shape == (1, 3, 56, 56)
+    assert model.preprocess(frame, image_size=28).shape == (1, 3, 28, 28)
+    for bad in (0, -14):
+        with pytest.raises(ValueError, match=f"image_size must be positive, got {bad}"):
+            model.preprocess(frame, image_size=bad)
 
 
 # --------------------------------------------------------------------------- bad input
@@ -287,6 +300,14 @@ def test_preprocess_rejects_bad_frames(frames, match):
 def test_forward_rejects_bad_batches_with_a_clear_error(x, error, match):
     with pytest.raises(error, match=match):
         tiny()(x)
+
+
+def test_an_empty_batch_is_refused_like_an_empty_frame_list():
+    model = tiny()
+    with pytest.raises(ValueError, match=r"empty batch of shape \(0, 3, 56, 56\): no frames given"):
+        model(torch.zeros(0, 3, 56, 56))
+    with pytest.raises(ValueError, match="no frames given"):
+        model.backbone.forward_tokens(torch.zeros(0, 3, 56, 56))
 
 
 def test_full_model_needs_more_than_64_patches(vits14):

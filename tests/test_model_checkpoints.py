@@ -430,3 +430,37 @@ def test_unknown_layout_lists_the_keys_and_the_known_layouts(tmp_path):
     torch.save(dinov2_state(), tmp_path / "dinov2.pth")
     with pytest.raises(TypeError, match=r"unknown override\(s\) \['heads'\]"):
         MegaEvent.from_checkpoint(tmp_path / "dinov2.pth", heads=2)
+
+
+def _saved_tiny(tmp_path):
+    torch.manual_seed(0)
+    model = MegaEvent(ViTConfig(embed_dim=DIM, depth=DEPTH, num_heads=HEADS), descriptor_dim=OUT,
+                      salad=SaladConfig(num_clusters=CLUSTERS, cluster_dim=CLUSTER_DIM, token_dim=TOKEN_DIM,
+                                        hidden_dim=HIDDEN)).eval()
+    return model, model.save(tmp_path / "run")
+
+
+@pytest.mark.parametrize("keep", ["half", "header"])
+def test_truncated_safetensors_is_a_value_error_naming_the_file(tmp_path, keep):
+    _, out = _saved_tiny(tmp_path)
+    data = (out / "model.safetensors").read_bytes()
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(data[: len(data) // 2] if keep == "half" else data[:40])
+    with pytest.raises(ValueError, match=r"cut\.safetensors: cannot be read as a safetensors file \(.+\); "
+                                         r"it may be truncated or corrupt") as info:
+        MegaEvent.from_checkpoint(cut)
+    assert not isinstance(info.value, CheckpointMismatchError)
+    with pytest.raises(ValueError, match=r"cut\.safetensors: cannot be read as a safetensors file"):
+        _saved_tiny(tmp_path / "other")[0].load_checkpoint(cut)
+
+
+@pytest.mark.parametrize("text", ["{not json", b"\xff\xfe{"], ids=["bad-json", "not-utf8"])
+def test_unreadable_config_json_is_ignored_with_a_warning_and_the_metadata_config_used(tmp_path, x, text):
+    model, out = _saved_tiny(tmp_path)
+    sidecar = out / "config.json"
+    sidecar.write_bytes(text if isinstance(text, bytes) else text.encode())
+    with pytest.warns(UserWarning, match=r"config\.json: ignoring an unreadable config\.json"):
+        again = MegaEvent.from_checkpoint(out).eval()
+    assert again.config() == model.config() and again.load_report.layout == "megaevent"
+    with torch.no_grad():
+        torch.testing.assert_close(again(x), model(x), rtol=0, atol=0)

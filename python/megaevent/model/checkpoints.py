@@ -27,7 +27,9 @@ Layouts, and where they were read from:
     (``n_head``, ``num_register_tokens``, ``salad_*``, ``tencode_mean/std``, ``representation``).
 ``megaevent``
     This package's ``MegaEvent.save``: ``model.safetensors`` (config in its metadata) and
-    ``config.json`` beside it.
+    ``config.json`` beside it (an unreadable ``config.json`` is ignored with a warning).
+
+A file that cannot be read at all (truncated or corrupt) is a ``ValueError`` naming it.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
@@ -132,8 +135,51 @@ def _is_safetensors(path: Path) -> bool:
     return len(head) == 9 and head[8:9] == b"{"
 
 
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _read_safetensors(path: Path) -> Tuple[Dict[str, Any], Dict[str, str]]:
+    """Tensors and metadata of a safetensors file; a truncated or corrupt one is a ValueError naming it."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            metadata = fh.metadata() or {}
+        return dict(load_file(str(path))), metadata
+    except Exception as exc:  # SafetensorError (truncated / corrupt header or data), OSError
+        raise ValueError(
+            f"{path}: cannot be read as a safetensors file ({type(exc).__name__}: {_first_line(exc)}); "
+            "it may be truncated or corrupt"
+        ) from exc
+
+
+def _read_sidecar(sidecar: Path) -> Optional[Any]:
+    """The ``config.json`` beside a safetensors file, or None (with a warning) when it cannot be read."""
+    try:
+        return json.loads(sidecar.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError is a ValueError
+        warnings.warn(
+            f"{sidecar}: ignoring an unreadable config.json ({type(exc).__name__}: {_first_line(exc)}); "
+            "using the config in the safetensors metadata, or the tensor shapes where it holds none",
+            UserWarning,
+            stacklevel=3,
+        )
+        return None
+
+
 def read_checkpoint(path: PathLike) -> Checkpoint:
-    """Read a checkpoint file (or a directory written by ``MegaEvent.save``) without unpickling code."""
+    """Read a checkpoint file (or a directory written by ``MegaEvent.save``) without unpickling code.
+
+    A file that cannot be read (a truncated or corrupt safetensors file, a broken or pickled
+    ``.pt``) raises ``ValueError`` naming the path and the reason. A ``config.json`` beside a
+    safetensors file is taken when it is a MegaEvent config (it overrides the copy in the
+    metadata); one that is not valid JSON (or not readable text) is ignored with a
+    ``UserWarning`` naming it, since ``MegaEvent.save`` also writes the config into the
+    safetensors metadata, which is then used (or, failing that, the tensor shapes).
+    """
     path = Path(path)
     if path.is_dir():
         inner = path / "model.safetensors"
@@ -143,16 +189,19 @@ def read_checkpoint(path: PathLike) -> Checkpoint:
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     if _is_safetensors(path):
-        from safetensors import safe_open
-        from safetensors.torch import load_file
-
-        with safe_open(str(path), framework="pt") as fh:
-            metadata = fh.metadata() or {}
-        obj: Dict[str, Any] = dict(load_file(str(path)))
-        config = json.loads(metadata["config"]) if metadata.get("format") == "megaevent" else None
+        obj, metadata = _read_safetensors(path)
+        config = None
+        if metadata.get("format") == "megaevent":
+            try:
+                config = json.loads(metadata["config"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(
+                    f"{path}: its safetensors metadata says format 'megaevent' but holds no readable config "
+                    f"({type(exc).__name__}: {_first_line(exc)})"
+                ) from exc
         sidecar = path.with_name("config.json")
         if sidecar.is_file():  # other tools (MegaLoc's hub mixin) write a config.json too: take ours only
-            found = json.loads(sidecar.read_text())
+            found = _read_sidecar(sidecar)
             if isinstance(found, dict) and found.get("format") == "megaevent":
                 config = found
         return Checkpoint(path, obj, config)

@@ -48,7 +48,8 @@ class MegaEvent(nn.Module):
     heads, 4 registers) or a :class:`ViTConfig`. ``image_size``, ``mean``, ``std`` and
     ``representation`` describe the input the weights expect; they travel with the checkpoint
     and drive :meth:`preprocess`. H and W must be multiples of the patch size (14) and give more
-    patches than SALAD has clusters (64 clusters: at least 126 x 126).
+    patches than SALAD has clusters (64 clusters: at least 126 x 126). An empty batch (B = 0) is
+    a ``ValueError`` ("no frames given"), as an empty frame list is for :meth:`preprocess`.
     """
 
     def __init__(
@@ -100,6 +101,8 @@ class MegaEvent(nn.Module):
             raise TypeError(f"expected a torch.Tensor batch (B, 3, H, W), got {type(x).__name__}")
         if x.ndim != 4:
             raise ValueError(f"expected a (B, 3, H, W) batch, got shape {tuple(x.shape)}")
+        if x.shape[0] == 0:
+            raise ValueError(f"empty batch of shape {tuple(x.shape)}: no frames given")
         if x.shape[1] != 3:
             raise ValueError(f"expected 3 channels, got {x.shape[1]} (shape {tuple(x.shape)})")
         if not x.is_floating_point():
@@ -119,8 +122,13 @@ class MegaEvent(nn.Module):
         return F.normalize(self.proj(self.aggregator(patches, cls)), dim=-1)
 
     def preprocess(self, frames: FramesLike, image_size: Optional[int] = None) -> Tensor:
-        """uint8 ``H x W x 3`` frames -> the normalised batch this model expects (square resize)."""
-        return preprocess(frames, image_size or self.image_size, self.mean, self.std)
+        """uint8 ``H x W x 3`` frames -> the normalised batch this model expects (square resize).
+
+        ``image_size=None`` uses the model's own ``image_size``; any other value (0 included) is
+        passed on, so a non-positive size is refused as by :func:`preprocess`. No frames (an empty
+        list or a ``0 x H x W x 3`` array) is a ``ValueError`` ("no frames given").
+        """
+        return preprocess(frames, self.image_size if image_size is None else image_size, self.mean, self.std)
 
     # ------------------------------------------------------------------ config and saving
 

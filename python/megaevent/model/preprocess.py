@@ -24,9 +24,11 @@ def _frames(frames: FramesLike) -> list:
     if isinstance(frames, (np.ndarray, Tensor)):
         if frames.ndim == 3:
             return [frames]
-        if frames.ndim == 4:
-            return list(frames)
-        raise ValueError(f"frames must be H x W x 3 or B x H x W x 3, got shape {tuple(frames.shape)}")
+        if frames.ndim != 4:
+            raise ValueError(f"frames must be H x W x 3 or B x H x W x 3, got shape {tuple(frames.shape)}")
+        if len(frames) == 0:
+            raise ValueError(f"no frames given (a batch of shape {tuple(frames.shape)})")
+        return list(frames)
     out = list(frames)
     if not out:
         raise ValueError("no frames given")
@@ -50,7 +52,11 @@ def preprocess(
     mean: Sequence[float] = IMAGENET_MEAN,
     std: Sequence[float] = IMAGENET_STD,
 ) -> Tensor:
-    """Frames (one ``H x W x 3`` uint8 array, a ``B x H x W x 3`` array or a list) -> ``(B, 3, S, S)``."""
+    """Frames (one ``H x W x 3`` uint8 array, a ``B x H x W x 3`` array or a list) -> ``(B, 3, S, S)``.
+
+    No frames (an empty list, or a ``0 x H x W x 3`` array) is a ``ValueError`` ("no frames given"),
+    never an empty batch.
+    """
     if int(image_size) < 1:
         raise ValueError(f"image_size must be positive, got {image_size}")
     if len(mean) != 3 or len(std) != 3 or min(std) <= 0:

@@ -78,9 +78,16 @@ class DinoViT(VisionTransformer):
         return self.pos_drop(x)
 
     def forward_tokens(self, x: Tensor) -> Tuple[Tensor, Tensor]:
-        """``(B, 3, H, W)`` -> class token ``(B, D)`` and patch map ``(B, D, H/14, W/14)``, both normed."""
+        """``(B, 3, H, W)`` -> class token ``(B, D)`` and patch map ``(B, D, H/14, W/14)``, both normed.
+
+        An empty batch (B = 0) is a ``ValueError`` ("no frames given"), as in ``MegaEvent.forward``.
+        """
+        if x.ndim != 4:
+            raise ValueError(f"expected a (B, 3, H, W) batch, got shape {tuple(x.shape)}")
         b, _, height, width = x.shape
+        if b == 0:
+            raise ValueError(f"empty batch of shape {tuple(x.shape)}: no frames given")
         p = self.cfg.patch_size
         tokens = self.forward_features(x)
         patches = tokens[:, 1 + self.cfg.num_register_tokens:]
-        return tokens[:, 0], patches.transpose(1, 2).reshape(b, -1, height // p, width // p)
+        return tokens[:, 0], patches.transpose(1, 2).reshape(b, tokens.shape[-1], height // p, width // p)
