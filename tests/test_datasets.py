@@ -33,11 +33,14 @@ def dm(v: float, lat: bool) -> str:
     return (f"{d:02d}" if lat else f"{d:03d}") + f"{(a - d) * 60:09.6f}," + (("N" if v >= 0 else "S") if lat else ("E" if v >= 0 else "W"))
 
 
-def write_nmea(path: Path, start: dt.datetime, lats, lon: float) -> None:
+def write_nmea(path: Path, start: dt.datetime, lats, lon: float, gga_first: bool = False) -> None:
+    """One RMC a second (or, with ``gga_first``, a GGA then an RMC, as many receivers write)."""
     lines = []
     for k, lat in enumerate(lats):
         t = start + dt.timedelta(seconds=k)
         hms, date = t.strftime("%H%M%S.00"), t.strftime("%d%m%y")
+        if gga_first:
+            lines.append(nmea_line(f"GPGGA,{hms},{dm(lat, True)},{dm(lon, False)},1,08,0.9,10.0,M,0.0,M,,"))
         lines.append(nmea_line(f"GPRMC,{hms},A,{dm(lat, True)},{dm(lon, False)},010.0,000.0,{date},,,A"))
         lines.append(nmea_line("GPGSA,A,3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1"))
     path.write_text("\n".join(lines) + "\n")
@@ -47,14 +50,14 @@ LAT0, LON0 = -27.4698, 152.9500
 START = dt.datetime(2020, 4, 21, 7, 0, 0, tzinfo=dt.timezone.utc)
 
 
-def brisbane_tree(root: Path, names=("sunset1", "daytime")) -> None:
+def brisbane_tree(root: Path, names=("sunset1", "daytime"), gga_first: bool = False) -> None:
     for name in names:
         bag_id, nmea = TRAVERSES[name]
         vb = VIDEO_BEGINNING[name]
         # events from 1 s before the video's first frame to about 4.5 s after it
         write_dvs_bag(root / f"{bag_id}.bag", messages=30, per_msg=200, seed=len(name), t0_s=int(vb) - 1, step_ns=1_800_000)
         (root / "gps").mkdir(exist_ok=True)
-        write_nmea(root / "gps" / nmea, START, LAT0 + np.arange(4) * 1e-4, LON0)
+        write_nmea(root / "gps" / nmea, START, LAT0 + np.arange(4) * 1e-4, LON0, gga_first)
 
 
 def test_brisbane_bags_are_windowed_from_the_video_clock_and_geotagged(tmp_path: Path):
@@ -75,6 +78,23 @@ def test_brisbane_bags_are_windowed_from_the_video_clock_and_geotagged(tmp_path:
     assert str(s1.zone) == "56J" and sets["daytime"].zone == s1.zone
     (pair,) = ds.pairs()
     assert pair.name == "sunset1-vs-daytime" and pair.reference is s1 and pair.query is sets["daytime"]
+
+
+def test_brisbane_nmea_with_gga_before_each_rmc_gives_the_same_windows_and_positions(tmp_path: Path):
+    # GGA then RMC each second: the leading GGA once dated the GPS clock's zero 1970, which put
+    # every window at one position
+    (tmp_path / "rmc").mkdir()
+    (tmp_path / "gga").mkdir()
+    brisbane_tree(tmp_path / "rmc")
+    brisbane_tree(tmp_path / "gga", gga_first=True)
+    want = Brisbane(tmp_path / "rmc", ["sunset1", "daytime"]).window_sets()
+    got = Brisbane(tmp_path / "gga", ["sunset1", "daytime"]).window_sets()
+    for name in ("sunset1", "daytime"):
+        g, w = got[name], want[name]
+        assert g.meta["clock_offset_us"] == w.meta["clock_offset_us"]
+        np.testing.assert_array_equal(g.t_start, w.t_start)
+        np.testing.assert_allclose(g.northing, w.northing, atol=1e-6)
+        assert len(g) == 60 and np.ptp(g.northing) > 30
 
 
 def test_brisbane_clock_offset_override_moves_the_covered_windows(tmp_path: Path):
@@ -354,3 +374,52 @@ def test_unknown_folder_is_not_guessed(tmp_path: Path):
     (tmp_path / "notes.txt").write_text("hello")
     with pytest.raises(DatasetFileError, match="cannot tell which dataset"):
         detect(tmp_path)
+
+
+def test_generic_non_numeric_coordinates_are_missing_fixes_like_nan(tmp_path: Path):
+    generic_tree(tmp_path)
+    text = (tmp_path / "positions.csv").read_text()
+    row = "ref/a.npz,400000,51.5002,-0.12,reference"
+    assert row in text
+    (tmp_path / "positions.csv").write_text(text.replace(row, "ref/a.npz,400000,nan,-0.12,reference"))
+    want = Generic(tmp_path).window_sets()["reference"]
+    for missing in ("NA", "-", "n/a"):
+        (tmp_path / "positions.csv").write_text(text.replace(row, f"ref/a.npz,400000,{missing},-0.12,reference"))
+        got = Generic(tmp_path).window_sets()["reference"]
+        assert len(got) == len(want) == 11 and got.dropped == want.dropped == 8
+        np.testing.assert_array_equal(got.t_start, want.t_start)
+        np.testing.assert_allclose(got.northing, want.northing)
+
+
+def test_generic_positions_csv_with_a_utf8_byte_order_mark(tmp_path: Path):
+    generic_tree(tmp_path)
+    text = (tmp_path / "positions.csv").read_text()
+    (tmp_path / "positions.csv").write_bytes(text.replace("\n", "\r\n").encode("utf-8-sig"))
+    sets = Generic(tmp_path).window_sets()
+    assert {k: len(v) for k, v in sets.items()} == {"reference": 19, "query": 19}
+
+
+def test_generic_pairs_with_unrecognised_split_names_is_an_error(tmp_path: Path):
+    generic_tree(tmp_path)
+    text = (tmp_path / "positions.csv").read_text()
+    (tmp_path / "positions.csv").write_text(text.replace(",query", ",night"))
+    ds = Generic(tmp_path)
+    assert set(ds.window_sets()) == {"reference", "night"}
+    with pytest.raises(ValueError, match=r"positions\.csv: the split column names \['night', 'reference'\], without a query split.*"
+                                         r"\['reference', 'database', 'ref'\].*\['query', 'queries'\]"):
+        ds.pairs()
+    # recognised names in another case pair up; without a split column there is no pair
+    (tmp_path / "positions.csv").write_text(text.replace(",reference", ",Database").replace(",query", ",Queries"))
+    (pair,) = Generic(tmp_path).pairs()
+    assert pair.name == "Database-vs-Queries"
+    (tmp_path / "positions.csv").write_text(text.replace(",split", "").replace(",reference", "").replace(",query", ""))
+    assert Generic(tmp_path).pairs() == []
+
+
+def test_generic_empty_time_cell_is_named_with_its_line(tmp_path: Path):
+    generic_tree(tmp_path)
+    text = (tmp_path / "positions.csv").read_text()
+    (tmp_path / "positions.csv").write_text(text.replace("qry/b.npz,400000,", "qry/b.npz,,"))  # the 3rd b row: line 10
+    with pytest.raises(ValueError, match=r"positions\.csv: the time cell of line 10 is empty") as err:
+        Generic(tmp_path).window_sets()
+    assert "time_unit='datetime'" not in str(err.value)

@@ -204,3 +204,86 @@ def test_tracks_put_in_one_zone_keep_their_distances():
 def test_repeated_times_keep_the_first_sample():
     tr = Track.from_utm([0, 0, 1], [1.0, 2.0, 3.0], [0.0, 0.0, 0.0], (56, "J"))
     assert tr.easting.tolist() == [1.0, 3.0]
+
+
+# GGA before the first RMC, and the other input defects -----------------------------------------
+
+def test_nmea_gga_written_before_each_rmc_takes_the_rmc_date():
+    # many receivers write GGA then RMC every second: the first GGA must not land in 1970
+    lines = []
+    for k in range(3):
+        lines += [gga(f"1200{k:02d}.00", LAT, LON + k * 1e-4), rmc(f"1200{k:02d}.00", "210420", LAT, LON + k * 1e-4)]
+    tr = read_nmea("\n".join(lines))
+    assert tr.t_us.tolist() == [utc_us(2020, 4, 21, 12, 0, k) for k in range(3)]
+    assert tr.first_sentence_us == utc_us(2020, 4, 21, 12, 0, 0)
+
+
+def test_nmea_sentences_before_the_first_rmc_roll_back_over_midnight():
+    # GGAs just before midnight, then the first RMC just after it (dated the new day)
+    lines = [gga("235958.00", LAT, LON), gga("235959.00", LAT, LON + 1e-4), rmc("000000.00", "220420", LAT, LON + 2e-4),
+             gga("000001.00", LAT, LON + 3e-4)]
+    tr = read_nmea("\n".join(lines))
+    assert tr.t_us.tolist() == [utc_us(2020, 4, 21, 23, 59, 58), utc_us(2020, 4, 21, 23, 59, 59),
+                                utc_us(2020, 4, 22, 0, 0, 0), utc_us(2020, 4, 22, 0, 0, 1)]
+    assert tr.first_sentence_us == utc_us(2020, 4, 21, 23, 59, 58)
+    # a leading GGA at the same time of day as the RMC, or a little earlier, is on the RMC's day
+    tr = read_nmea("\n".join([gga("235959.00", LAT, LON), rmc("235959.50", "210420", LAT, LON)]))
+    assert tr.t_us.tolist() == [utc_us(2020, 4, 21, 23, 59, 59), utc_us(2020, 4, 21, 23, 59, 59, 500_000)]
+
+
+def test_nmea_rmc_date_wins_over_the_date_argument_and_a_file_without_rmc_keeps_it():
+    lines = [gga("120000.00", LAT, LON), rmc("120001.00", "210420", LAT, LON + 1e-4)]
+    tr = read_nmea("\n".join(lines), date=dt.date(2023, 1, 1))
+    assert tr.t_us.tolist() == [utc_us(2020, 4, 21, 12, 0, 0), utc_us(2020, 4, 21, 12, 0, 1)]  # never two dates in one track
+    only_gga = "\n".join([gga("120000.00", LAT, LON), gga("120001.00", LAT, LON + 1e-4)])
+    assert read_nmea(only_gga, date=dt.date(2023, 1, 1)).t_us[0] == utc_us(2023, 1, 1, 12, 0, 0)
+    assert read_nmea(only_gga).t_us[0] == 12 * 3600 * 1_000_000  # no date anywhere: 1970-01-01, as documented
+    assert read_nmea(only_gga).first_sentence_us == 12 * 3600 * 1_000_000
+
+
+def test_csv_nan_time_names_the_file_and_line(tmp_path: Path):
+    p = tmp_path / "nantime.csv"
+    p.write_text("t,lat,lon\n0,51.5,-0.12\nnan,51.6,-0.12\n2,51.5002,-0.12\n")
+    with pytest.raises(ValueError, match=r"nantime\.csv: time 'nan' \(line 3\) is not a finite number") as err:
+        read_gps_csv(p)
+    assert "Track.build" not in str(err.value)
+
+
+def test_track_with_non_finite_or_unordered_times_says_which_sample():
+    with pytest.raises(ValueError, match=r"route\.csv: the time of sample 1 .* is nan, not a finite number"):
+        Track.from_utm([0.0, np.nan, 2.0], [0.0, 1.0, 2.0], [0.0, 0.0, 0.0], (56, "J"), source="route.csv")
+    with pytest.raises(ValueError, match=r"route: .*sample 2 is at 1 µs after 5 µs .*Track\.from_utm") as err:
+        Track(np.array([0, 5, 1]), np.zeros(3), np.zeros(3), UtmZone(56, "J"), source="route")
+    assert "Track.build" not in str(err.value)
+
+
+def test_csv_empty_time_cell_is_named_not_taken_for_a_date_time(tmp_path: Path):
+    p = tmp_path / "gaps.csv"
+    p.write_text("t,lat,lon\n0,51.5,-0.12\n\n,51.6,-0.12\n2,51.5002,-0.12\n")  # line 4 (a blank line before it)
+    for unit in ("s", "datetime"):
+        with pytest.raises(ValueError, match=r"gaps\.csv: the time cell of line 4 is empty") as err:
+            read_gps_csv(p, time_unit=unit)
+        assert "time_unit='datetime'" not in str(err.value) and "time_format" not in str(err.value)
+    (tmp_path / "words.csv").write_text("t,lat,lon\nnoon,51.5,-0.12\n")
+    with pytest.raises(ValueError, match=r"time 'noon' \(line 2\) is not a number in s; for date-times pass time_unit='datetime'"):
+        read_gps_csv(tmp_path / "words.csv")
+
+
+def test_csv_with_a_utf8_byte_order_mark_reads_its_first_column(tmp_path: Path):
+    p = tmp_path / "excel.csv"
+    p.write_bytes("t,lat,lon\r\n0,51.5,-0.12\r\n1,51.5001,-0.12\r\n".encode("utf-8-sig"))
+    tr = read_gps_csv(p)
+    assert tr.t_us.tolist() == [0, 1_000_000] and tr.valid.all()
+
+
+def test_outside_accepts_only_error_and_nan_and_the_message_offers_only_those():
+    tr = Track.from_utm([0, 1_000_000], [0.0, 1.0], [0.0, 0.0], (56, "J"))
+    for bad in ("drop", "bogus"):
+        with pytest.raises(ValueError, match=r"outside must be one of \('error', 'nan'\), got '" + bad):
+            tr.at(np.array([2e6, 5e5]), outside=bad)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="outside must be one of"):
+            geotag(np.array([[0, 10]]), tr, outside=bad)  # type: ignore[arg-type]
+    with pytest.raises(GpsCoverageError) as err:
+        tr.at(np.array([2e6]))
+    assert "outside='nan'" in str(err.value) and "drop'" not in str(err.value)
+    assert np.isnan(tr.at(np.array([2e6]), outside="nan")).all()

@@ -28,6 +28,7 @@ PathLike = Union[str, Path]
 TimeConvention = Literal["start", "centre", "end"]
 CONVENTIONS: Tuple[str, ...] = ("start", "centre", "end")
 Outside = Literal["error", "nan"]
+OUTSIDE: Tuple[str, ...] = ("error", "nan")
 
 _US_PER_UNIT = {"s": 1e6, "ms": 1e3, "us": 1.0, "ns": 1e-3}
 
@@ -89,7 +90,9 @@ class Track:
         if not (len(t) == len(e) == len(n) == len(v)):
             raise ValueError(f"track columns have different lengths: t {len(t)}, easting {len(e)}, northing {len(n)}, valid {len(v)}")
         if len(t) and np.any(np.diff(t) <= 0):
-            raise ValueError("track times must be strictly increasing (use Track.build to sort and drop repeats)")
+            k = int(np.flatnonzero(np.diff(t) <= 0)[0])
+            raise ValueError(f"{self.source or 'track'}: track times must be strictly increasing, but sample {k + 1} is at {t[k + 1]} µs "
+                             f"after {t[k]} µs (build it with Track.from_utm or Track.from_latlon, which sort and drop repeats)")
         object.__setattr__(self, "t_us", t)
         object.__setattr__(self, "easting", e)
         object.__setattr__(self, "northing", n)
@@ -97,9 +100,13 @@ class Track:
 
     # Construction ---------------------------------------------------------------------------
     @staticmethod
-    def _order(t_us: np.ndarray, *cols: Optional[np.ndarray]) -> Tuple[np.ndarray, ...]:
+    def _order(t_us: np.ndarray, *cols: Optional[np.ndarray], source: str = "") -> Tuple[np.ndarray, ...]:
         t = np.asarray(t_us)
         if t.dtype.kind == "f":
+            bad = np.flatnonzero(~np.isfinite(t))
+            if len(bad):
+                raise ValueError(f"{source or 'track'}: the time of sample {int(bad[0])} (counting from 0) is {t[bad[0]]}, not a finite "
+                                 f"number ({len(bad)} such times); drop those samples")
             t = np.round(t).astype(np.int64)
         order = np.argsort(t, kind="stable")
         t = t[order].astype(np.int64)
@@ -112,7 +119,7 @@ class Track:
                  valid: Optional[Sequence[bool]] = None, source: str = "") -> "Track":
         zone = zone if isinstance(zone, UtmZone) else UtmZone(int(zone[0]), str(zone[1]).upper())
         t, e, n, v = cls._order(np.asarray(t_us), np.asarray(easting, np.float64), np.asarray(northing, np.float64),
-                                None if valid is None else np.asarray(valid, bool))
+                                None if valid is None else np.asarray(valid, bool), source=source)
         return cls(t, e, n, zone, v, source=source)  # type: ignore[arg-type]
 
     @classmethod
@@ -120,7 +127,7 @@ class Track:
                     valid: Optional[Sequence[bool]] = None, source: str = "") -> "Track":
         """Latitude/longitude in degrees (WGS 84) to UTM, in ``zone`` or the zone of the track's median fix."""
         t, la, lo, v = cls._order(np.asarray(t_us), np.asarray(lat, np.float64), np.asarray(lon, np.float64),
-                                  None if valid is None else np.asarray(valid, bool))
+                                  None if valid is None else np.asarray(valid, bool), source=source)
         ok = np.isfinite(la) & np.isfinite(lo) & (np.abs(la) <= 84) & (np.abs(lo) <= 180)  # type: ignore[operator]
         if v is not None:
             ok &= v
@@ -184,15 +191,18 @@ class Track:
         """``(N, 2)`` float64 ``(easting, northing)`` at times in the track's clock.
 
         ``outside="error"`` raises :class:`GpsCoverageError` when any time is not covered (the
-        message gives the track's span and the first uncovered time); ``"nan"`` returns NaN there."""
+        message gives the track's span and the first uncovered time); ``"nan"`` returns NaN there
+        (the dataset adapters drop such windows). Any other value is a ``ValueError``."""
+        if outside not in OUTSIDE:
+            raise ValueError(f"outside must be one of {OUTSIDE}, got {outside!r}")
         t = np.asarray(t_us, dtype=np.float64).reshape(-1)
         ok = self.covered(t, max_gap_us)
         if not ok.all() and outside == "error":
             bad = np.flatnonzero(~ok)
             span = f"[{self.t_us[0]}, {self.t_us[-1]}] µs" if len(self) else "nothing"
             raise GpsCoverageError(f"GPS track {self.source or '(unnamed)'} covers {span} (its clock) but {len(bad)} of {len(t)} times are "
-                                   f"outside it or in a gap, the first at {t[bad[0]]:.0f} µs. Check the clock offset, or drop or "
-                                   "NaN-mark those windows (outside='drop'/'nan').")
+                                   f"outside it or in a gap, the first at {t[bad[0]]:.0f} µs. Check the clock offset, or pass "
+                                   "outside='nan' to get NaN positions there (and drop those windows).")
         tt = self.t_us.astype(np.float64)
         v = self.valid
         out = np.full((len(t), 2), np.nan)
@@ -286,19 +296,19 @@ def read_nmea(source: Union[PathLike, Iterable[str]], *, date: Optional[_dt.date
 
     Fixes come from ``GGA`` (quality ``>= min_quality``), ``RMC`` and ``GLL`` (status ``A``);
     any talker (GP, GN, GL, ...). Times are UTC µs since 1970: the date is that of the latest
-    ``RMC`` before the fix, else ``date``, else 1970-01-01 (then only time differences mean
-    anything); a time of day that falls back by more than 12 h moves to the next day. Lines
+    ``RMC`` before the sentence; sentences before the file's first dated ``RMC`` (receivers that
+    write ``GGA`` then ``RMC`` each second) take that ``RMC``'s date, or the day before for a
+    time of day more than 12 h later than the ``RMC``'s (midnight passed between them). Only a
+    file without any dated ``RMC`` uses ``date``, else 1970-01-01 (then only time differences
+    mean anything). A time of day that falls back by more than 12 h moves to the next day. Lines
     that do not parse, or whose checksum is wrong, are skipped; a file without any fix is an error.
     The track's ``first_sentence_us`` is the time of the first timed sentence, valid
     or not (the Brisbane clock offsets count from it)."""
     import pynmea2
 
     lines, name = _lines(source)
-    day = date
-    day_shift = 0
-    last_tod: Optional[float] = None
-    times, lats, lons = [], [], []
-    first_sentence: Optional[int] = None
+    # First pass: every timed GGA/RMC/GLL sentence as (time of day s, RMC date or None, fix or None).
+    timed: list = []
     skipped = 0
     for line in lines:
         line = line.strip()
@@ -316,45 +326,85 @@ def read_nmea(source: Union[PathLike, Iterable[str]], *, date: Optional[_dt.date
         ts = getattr(msg, "timestamp", None)
         if not isinstance(ts, _dt.time):
             continue
-        if kind == "RMC" and isinstance(getattr(msg, "datestamp", None), _dt.date):
-            if day != msg.datestamp:
-                day, day_shift, last_tod = msg.datestamp, 0, None
+        stamp = getattr(msg, "datestamp", None) if kind == "RMC" else None
+        stamp = stamp if isinstance(stamp, _dt.date) else None
         tod = ts.hour * 3600 + ts.minute * 60 + ts.second + ts.microsecond / 1e6
-        if last_tod is not None and tod < last_tod - 43_200:
-            day_shift += 1  # midnight passed without an RMC saying so
-        last_tod = tod
-        base = _dt.datetime.combine(day or _dt.date(1970, 1, 1), _dt.time(), tzinfo=_dt.timezone.utc) + _dt.timedelta(days=day_shift)
-        t_us = int(round(base.timestamp() * 1e6 + tod * 1e6))
-        if first_sentence is None:
-            first_sentence = t_us
         if kind == "GGA":
             good = int(msg.gps_qual or 0) >= min_quality
         else:
             good = getattr(msg, "status", "") == "A"
+        fix: Optional[Tuple[float, float]] = None
         try:
             lat, lon = float(msg.latitude), float(msg.longitude)
         except (TypeError, ValueError):
-            continue
-        if not good or (lat == 0.0 and lon == 0.0):
-            continue
-        times.append(t_us)
-        lats.append(lat)
-        lons.append(lon)
+            lat = lon = None  # type: ignore[assignment]
+        if lat is not None and good and not (lat == 0.0 and lon == 0.0):
+            fix = (lat, lon)
+        timed.append((tod, stamp, fix))
+    # Second pass: the day of each sentence.
+    days: list = [None] * len(timed)
+    first_dated = next((i for i, (_, stamp, _) in enumerate(timed) if stamp is not None), None)
+    begin = 0 if first_dated is None else first_dated
+    day = date if first_dated is None else timed[first_dated][1]
+    day_shift = 0
+    last_tod: Optional[float] = None
+    for i in range(begin, len(timed)):
+        tod, stamp, _ = timed[i]
+        if stamp is not None and day != stamp:
+            day, day_shift, last_tod = stamp, 0, None
+        if last_tod is not None and tod < last_tod - 43_200:
+            day_shift += 1  # midnight passed without an RMC saying so
+        last_tod = tod
+        days[i] = None if day is None else day + _dt.timedelta(days=day_shift)
+    if first_dated is not None:  # sentences before the first dated RMC: back from its date
+        day, later_tod = timed[first_dated][1], timed[first_dated][0]
+        for i in range(first_dated - 1, -1, -1):
+            tod = timed[i][0]
+            if tod > later_tod + 43_200:
+                day -= _dt.timedelta(days=1)  # written before midnight, the RMC after it
+            later_tod = tod
+            days[i] = day
+    epoch = _dt.date(1970, 1, 1)
+    times, lats, lons = [], [], []
+    first_sentence: Optional[int] = None
+    for (tod, _, fix), d in zip(timed, days):
+        t_us = ((d or epoch) - epoch).days * 86_400_000_000 + int(round(tod * 1e6))
+        if first_sentence is None:
+            first_sentence = t_us
+        if fix is not None:
+            times.append(t_us)
+            lats.append(fix[0])
+            lons.append(fix[1])
     if not times:
         raise ValueError(f"{name}: no valid GGA/RMC/GLL fix among its NMEA sentences ({skipped} lines did not parse)")
     track = Track.from_latlon(np.array(times), np.array(lats), np.array(lons), zone, source=name)
     return replace(track, first_sentence_us=first_sentence)
 
 
-def _parse_times(values: Sequence[str], time_unit: str, time_format: Optional[str], utc_offset_s: float, name: str) -> np.ndarray:
-    if time_unit in _US_PER_UNIT:
-        try:
-            t = np.array([float(v) for v in values], np.float64)
-        except ValueError as exc:
-            raise ValueError(f"{name}: time column is not numeric ({exc}); pass time_unit='datetime'") from None
-        return np.round(t * _US_PER_UNIT[time_unit] - utc_offset_s * 1e6)
-    if time_unit != "datetime":
+def _parse_times(values: Sequence[str], time_unit: str, time_format: Optional[str], utc_offset_s: float, name: str,
+                 lines: Optional[Sequence[int]] = None) -> np.ndarray:
+    """µs of every time cell; ``lines`` are the file's line numbers of the cells (for messages),
+    else they are counted as data rows from 1."""
+    if time_unit not in _US_PER_UNIT and time_unit != "datetime":
         raise ValueError(f"time_unit must be one of {sorted(_US_PER_UNIT)} or 'datetime', got {time_unit!r}")
+
+    def where(i: int) -> str:
+        return f"line {lines[i]}" if lines is not None else f"row {i + 1}"
+
+    for i, v in enumerate(values):
+        if not v.strip():
+            raise ValueError(f"{name}: the time cell of {where(i)} is empty; fill it in or delete that row")
+    if time_unit in _US_PER_UNIT:
+        t = np.empty(len(values), np.float64)
+        for i, v in enumerate(values):
+            try:
+                t[i] = float(v)
+            except ValueError:
+                raise ValueError(f"{name}: time {v.strip()!r} ({where(i)}) is not a number in {time_unit}; "
+                                 "for date-times pass time_unit='datetime'") from None
+            if not np.isfinite(t[i]):
+                raise ValueError(f"{name}: time {v.strip()!r} ({where(i)}) is not a finite number; fix or delete that row")
+        return np.round(t * _US_PER_UNIT[time_unit] - utc_offset_s * 1e6)
     out = np.empty(len(values), np.float64)
     for i, v in enumerate(values):
         text = v.strip()
@@ -367,7 +417,7 @@ def _parse_times(values: Sequence[str], time_unit: str, time_format: Optional[st
                 except ValueError:
                     d = _dt.datetime.strptime(text, "%Y-%m-%d_%H-%M-%S_%f")  # NYC-Event-VPR's file-name style
         except ValueError as exc:
-            raise ValueError(f"{name}: cannot read time {text!r} (row {i + 1}): {exc}; pass time_format=") from None
+            raise ValueError(f"{name}: cannot read time {text!r} ({where(i)}): {exc}; pass time_format=") from None
         if d.tzinfo is None:  # naive wall-clock time: read as UTC, then shift by utc_offset_s
             d = d.replace(tzinfo=_dt.timezone.utc)
         out[i] = d.timestamp() * 1e6 - utc_offset_s * 1e6
@@ -393,14 +443,19 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
     local offset to get true UTC, or leave 0 when the recording's times use the same wall clock).
     ``valid`` names an optional column whose non-zero rows are usable (rows with empty or
     non-numeric positions are unusable, and so, with ``zero_is_missing``, are latitude 0 and
-    longitude 0 together: receivers without a fix write that). Column names are matched
-    case-insensitively."""
+    longitude 0 together: receivers without a fix write that). An empty or non-finite time is an
+    error naming the file and line (such a row cannot be placed in time). Column names are matched
+    case-insensitively; a UTF-8 byte-order mark (Excel) is ignored."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: GPS file not found")
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = path.read_text(encoding="utf-8-sig", errors="replace")  # -sig: drops the byte-order mark Excel writes
     dialect_delim = delimiter or (csv.Sniffer().sniff(text.splitlines()[0], delimiters=",;\t ").delimiter if text.strip() else ",")
-    rows = list(csv.reader(text.splitlines(), delimiter=dialect_delim, skipinitialspace=True))
+    reader = csv.reader(text.splitlines(), delimiter=dialect_delim, skipinitialspace=True)
+    rows, row_lines = [], []
+    for r in reader:
+        rows.append(r)
+        row_lines.append(reader.line_num)
     if not rows:
         raise ValueError(f"{path}: empty CSV")
     header = [h.strip() for h in rows[0]]
@@ -411,7 +466,8 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
             raise ValueError(f"{path}: no column {name!r}; the header has {header}")
         return lower[name.lower()]
 
-    body = [r for r in rows[1:] if any(c.strip() for c in r)]
+    kept = [k for k in range(1, len(rows)) if any(c.strip() for c in rows[k])]
+    body = [rows[k] for k in kept]
 
     def values(i: int) -> np.ndarray:
         out = np.full(len(body), np.nan)
@@ -422,7 +478,8 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
                 pass
         return out
 
-    t = _parse_times([r[col(time)] if col(time) < len(r) else "" for r in body], time_unit, time_format, utc_offset_s, str(path))
+    t = _parse_times([r[col(time)] if col(time) < len(r) else "" for r in body], time_unit, time_format, utc_offset_s, str(path),
+                     [row_lines[k] for k in kept])
     ok = None if valid is None else values(col(valid)) != 0
     if easting is not None and northing is not None:
         if zone is None:

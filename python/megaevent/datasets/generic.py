@@ -2,10 +2,16 @@
 
 The CSV has a header row and one row per GPS sample: ``recording`` (the file's path relative
 to the folder), a time in that recording's clock (``t``, in ``time_unit``) and either ``lat``,
-``lon`` (degrees) or ``easting``, ``northing`` (metres, with ``zone=``). An optional ``split``
-column (constant per recording, e.g. ``reference``/``query``) groups recordings into window
-sets; without it every recording is in the set ``all``. Each recording is cut into regular
-windows, positioned at the convention's window time; windows its samples do not cover are dropped.
+``lon`` (degrees) or ``easting``, ``northing`` (metres, with ``zone=``); an empty or non-numeric
+position (``nan``, ``NA``, ``-``) is a sample without a fix, as in :func:`~megaevent.gps.read_gps_csv`.
+An optional ``split`` column (constant per recording) groups recordings into window sets; without
+it every recording is in the set ``all``. Each recording is cut into regular windows, positioned at
+the convention's window time; windows its samples do not cover are dropped.
+
+``pairs()`` matches one reference set against one query set: the reference is the split named
+``reference``, ``database`` or ``ref``, the query the one named ``query`` or ``queries`` (in that
+order of preference, case-insensitively). Without a split column there is no pair; a split column
+without both a reference and a query name is an error.
 """
 
 from __future__ import annotations
@@ -18,6 +24,21 @@ import numpy as np
 
 from ..gps import Clock, TimeConvention, Track, UtmZone, _parse_times
 from .base import Dataset, Pair, RecordingRef, WindowSet, assemble, require, shared_zone, tile
+
+#: The split names ``pairs()`` recognises, in order of preference (matched case-insensitively).
+REFERENCE_SPLITS = ("reference", "database", "ref")
+QUERY_SPLITS = ("query", "queries")
+
+
+def _number(text: str) -> float:
+    """A coordinate cell: NaN (no fix) when empty or not a number."""
+    try:
+        return float(text)
+    except ValueError:
+        return np.nan
+
+
+_LINE = "\0line"  # the file line of a row (not a column name a CSV can have)
 
 
 class Generic(Dataset):
@@ -35,9 +56,13 @@ class Generic(Dataset):
 
     def _rows(self) -> Tuple[List[str], List[Dict[str, str]]]:
         path = require(self.positions_path, self.name, "the positions CSV")
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: drops the byte-order mark Excel writes
             reader = csv.DictReader(f)
-            rows = [{k.strip().lower(): (v or "").strip() for k, v in r.items() if k} for r in reader]
+            rows = []
+            for r in reader:
+                row = {k.strip().lower(): (v or "").strip() for k, v in r.items() if k}
+                row[_LINE] = str(reader.line_num)
+                rows.append(row)
             header = [h.strip().lower() for h in (reader.fieldnames or [])]
         if "recording" not in header or not ({"lat", "lon"} <= set(header) or {"easting", "northing"} <= set(header)):
             raise ValueError(f"{path}: needs columns recording, t and lat, lon (or easting, northing); the header has {header}")
@@ -56,10 +81,10 @@ class Generic(Dataset):
         tracks: List[Optional[Track]] = []
         for name in names:
             sub = [r for r in rows if r["recording"] == name]
-            t = _parse_times([r["t"] for r in sub], self.time_unit, None, 0.0, str(self.positions_path))
+            t = _parse_times([r["t"] for r in sub], self.time_unit, None, 0.0, str(self.positions_path), [int(r[_LINE]) for r in sub])
 
             def num(key: str, sub: List[Dict[str, str]] = sub) -> np.ndarray:
-                return np.array([float(r[key]) if r.get(key) else np.nan for r in sub])
+                return np.array([_number(r.get(key, "")) for r in sub], np.float64)
 
             if "lat" in header and "lon" in header:
                 tracks.append(Track.from_latlon(t, num("lat"), num("lon"), self.zone, source=f"{self.positions_path}:{name}"))
@@ -82,7 +107,17 @@ class Generic(Dataset):
         return {s: assemble(s, recs, parts, zone, self.convention) for s, (recs, parts) in by_split.items()}
 
     def pairs(self) -> List[Pair]:
+        """The reference/query pair (see the module docstring); ``[]`` without a split column."""
         sets = self.window_sets()
-        ref = next((sets[k] for k in ("reference", "database", "ref") if k in sets), None)
-        query = next((sets[k] for k in ("query", "queries") if k in sets), None)
-        return [Pair(f"{ref.name}-vs-{query.name}", ref, query)] if ref is not None and query is not None else []
+        if list(sets) == ["all"]:
+            return []
+        by_lower = {}
+        for k in sets:
+            by_lower.setdefault(k.lower(), sets[k])
+        ref = next((by_lower[k] for k in REFERENCE_SPLITS if k in by_lower), None)
+        query = next((by_lower[k] for k in QUERY_SPLITS if k in by_lower), None)
+        if ref is None or query is None:
+            missing = " and ".join(w for w, s in (("reference", ref), ("query", query)) if s is None)
+            raise ValueError(f"{self.positions_path}: the split column names {sorted(sets)}, without a {missing} split; name the "
+                             f"reference split one of {list(REFERENCE_SPLITS)} and the query split one of {list(QUERY_SPLITS)}")
+        return [Pair(f"{ref.name}-vs-{query.name}", ref, query)]
