@@ -83,6 +83,18 @@ def test_dataset_folder_exports_each_window_set_and_the_pairs(tmp_path: Path):
         assert sorted(p.name for p in (tmp_path / "o" / s).glob("*.npz"))[-1] == "000018.npz"
 
 
+def test_dataset_folder_with_splits_that_make_no_pair_still_exports_them(tmp_path: Path, capsys):
+    from test_datasets import generic_tree
+
+    generic_tree(tmp_path / "ds")
+    csv_path = tmp_path / "ds" / "positions.csv"
+    csv_path.write_text(csv_path.read_text().replace(",reference", ",day").replace(",query", ",night"))
+    assert main(["frames", str(tmp_path / "ds"), str(tmp_path / "o"), "-f", "npz", "--no-progress"]) == 0
+    assert "note: no reference/query pair" in capsys.readouterr().err
+    manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert manifest["pairs"] == [] and sorted(manifest["sets"]) == ["day", "night"]
+
+
 def test_file_without_sensor_size_fails_with_the_reason(tmp_path: Path, events_dir: Path, capsys):
     code = main(["frames", str(events_dir / "prophesee_evt3/expelliarmus_evt3_sample.raw"), str(tmp_path / "o"), "--no-progress"])
     assert code == 1 and "states no sensor size" in capsys.readouterr().err

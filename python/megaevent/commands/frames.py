@@ -259,7 +259,11 @@ def run(args: argparse.Namespace) -> int:
                 kw["sensor_size"] = tuple(args.sensor_size)
             ds = open_dataset(src, chosen, **kw)
             sets = ds.window_sets()
-            pairs = [(p.name, p.reference.name, p.query.name) for p in ds.pairs()]
+            try:
+                pairs = [(p.name, p.reference.name, p.query.name) for p in ds.pairs()]
+            except ValueError as exc:  # splits without a reference/query pair: export them, pair nothing
+                print(f"megaevent frames: note: no reference/query pair: {exc}", file=sys.stderr)
+                pairs = []
             size = ds.sensor_size
         else:
             if args.dataset:
