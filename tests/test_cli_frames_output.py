@@ -187,3 +187,18 @@ def test_overwrite_ignores_set_names_that_leave_out(tmp_path: Path, ncars: Path)
     assert main(frames_cmd(ncars, out, "--overwrite")) == 0
     assert (victim / "000000.png").read_bytes() == b"keep" and (victim / "frames.csv").exists()
     assert json.loads((out / "manifest.json").read_text())["sets"][ncars.stem]["frames"] == 1
+
+
+def test_overwrite_never_follows_a_linked_folder_into_another_export(tmp_path: Path, ncars: Path):
+    # A folder in OUT that links to another export's set: --overwrite deleted that export's frames.
+    other = tmp_path / "elsewhere"
+    assert main(frames_cmd(ncars, other)) == 0
+    kept = sorted(p.name for p in (other / ncars.stem).iterdir())
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "mylink").symlink_to(other / ncars.stem, target_is_directory=True)
+    assert main(frames_cmd(ncars, out, "--overwrite")) == 0
+    assert sorted(p.name for p in (other / ncars.stem).iterdir()) == kept
+    (out / "manifest.json").write_text(json.dumps({"format": "png", "sets": {"mylink": {}}}))  # named by a manifest too
+    assert main(frames_cmd(ncars, out, "--overwrite")) == 0
+    assert sorted(p.name for p in (other / ncars.stem).iterdir()) == kept

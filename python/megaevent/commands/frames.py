@@ -140,6 +140,9 @@ def _previous_export(out: Path) -> Tuple[Optional[Path], Optional[str], Dict[str
     for name in sorted(names):
         if not name or name in (".", "..") or "/" in name or os.sep in name or (os.altsep and os.altsep in name):
             continue
+        folder = out / name
+        if folder.is_symlink() or folder.resolve().parent != out.resolve():  # a link may lead to another export
+            continue
         csvs = [out / name / f for f in (CSV_NAME, PART_NAME) if (out / name / f).is_file()]
         if csvs:
             sets[name] = csvs
