@@ -5,7 +5,10 @@
 //! palettes are expanded, 16-bit samples keep their high byte (libpng's `strip_16`; Pillow does
 //! the same for colour PNGs), CMYK/YCCK JPEGs are converted to RGB. EXIF orientation is not
 //! applied (Pillow and torchvision do not apply it either). JPEG decoding is strict: a truncated
-//! or corrupt entropy stream is an error, never an image padded with grey.
+//! or corrupt entropy stream is an error, never an image padded with grey. The one exception: a
+//! stream cut short but closed by an end-of-image marker decodes with its missing blocks from
+//! zero bits, since zune-jpeg takes the marker as the end and reports nothing (libjpeg, and so
+//! Pillow, only warn).
 
 use super::RgbImage;
 use crate::error::{Error, Result};
