@@ -60,3 +60,14 @@ def test_no_ray_cluster_is_an_error_not_a_traceback(tmp_path: Path, monkeypatch:
     err = capsys.readouterr().err
     assert err.startswith("megaevent convert: error: Ray at auto: cannot connect: Could not find any running Ray instance"), err
     assert "Traceback" not in err
+
+
+def test_workers_is_refused_before_ray_starts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # convert's own `workers` used to collide with the one convert_ray passes, after ray.init.
+    from megaevent.convert import ConvertError
+    from megaevent.convert_ray import convert_ray
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", lambda **_: pytest.fail("Ray was started"))
+    with pytest.raises(ConvertError, match="cpus_per_task .* not workers"):
+        convert_ray(tmp_path, tmp_path / "out", Settings(), workers=2)

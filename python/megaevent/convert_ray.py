@@ -86,7 +86,8 @@ def convert_ray(
     max_in_flight: Optional[int] = None,
     **kwargs: Any,
 ) -> Summary:
-    """:func:`megaevent.convert.convert` with Ray tasks of ``cpus_per_task`` threads each. Uses
+    """:func:`megaevent.convert.convert` with Ray tasks of ``cpus_per_task`` threads each (in
+    place of its ``workers``; its other arguments pass through). Uses
     the running Ray instance if there is one, else ``ray.init(address=address)`` (``"auto"``
     joins a cluster started with ``ray start``; None starts a local instance)."""
     try:
@@ -95,6 +96,8 @@ def convert_ray(
         raise ConvertError('Ray is not installed: pip install "megaevent[ray]"') from e
     if cpus_per_task < 1:
         raise ConvertError(f"cpus_per_task must be >= 1, got {cpus_per_task}")
+    if "workers" in kwargs:  # each task's thread count is cpus_per_task; said before Ray starts
+        raise ConvertError("convert_ray takes cpus_per_task (threads per Ray task), not workers")
     if not ray.is_initialized():
         try:
             ray.init(address=address)
