@@ -320,6 +320,28 @@ def test_springfield_missing_partition_file_is_named(tmp_path: Path):
         Springfield(tmp_path, sweeps=("day",)).window_sets()
 
 
+SPRINGFIELD_TEXT_FILES = ("query_slices.csv", "gps_interp.csv", "partitions.jsonl", "sync.json")
+
+
+@pytest.mark.parametrize("names", [(n,) for n in SPRINGFIELD_TEXT_FILES] + [SPRINGFIELD_TEXT_FILES], ids=lambda n: "+".join(n))
+def test_springfield_files_with_a_utf8_byte_order_mark(tmp_path: Path, names):
+    # Excel saves CSVs as UTF-8 with a byte-order mark (and CRLF lines): read as plain UTF-8, the
+    # first column is named "\ufefftime_laptop_ns" / "\ufeffsweep" and the first JSON line is invalid.
+    springfield_tree(tmp_path / "plain")
+    springfield_tree(tmp_path / "bom")
+    marked = [p for p in (tmp_path / "bom").rglob("*") if p.name in names]
+    assert {p.name for p in marked} == set(names)
+    for p in marked:
+        p.write_bytes(p.read_text().replace("\n", "\r\n").encode("utf-8-sig"))
+    want = Springfield(tmp_path / "plain", sweeps=("day",)).window_sets()
+    got = Springfield(tmp_path / "bom", sweeps=("day",)).window_sets()
+    assert set(got) == set(want) == {"database", "queries"}
+    for k in want:
+        np.testing.assert_array_equal(got[k].t_start, want[k].t_start)
+        np.testing.assert_allclose(got[k].northing, want[k].northing)
+        assert got[k].dropped == want[k].dropped
+
+
 # Generic --------------------------------------------------------------------------------------
 
 def generic_tree(root: Path) -> None:

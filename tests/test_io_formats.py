@@ -167,6 +167,58 @@ def test_raw_payload_starting_with_percent_after_end_is_refused_not_misdecoded(t
         read_events(tmp_path / "pct.raw", (1280, 720))
 
 
+def _raw_with_long_header(src: Path, length: int, end: bool) -> bytes:
+    """``src``'s payload behind a '%' header of exactly ``length`` bytes whose geometry line comes
+    last (so a reader that stops early misses it), closed by '% end' or by the payload itself."""
+    data = src.read_bytes()
+    n = read_raw_header(src).header_bytes
+    tail = b"% geometry 1280x720\n" + (b"% end\n" if end else b"")
+    head, line = b"% evt 3.0\n", b"% comment " + b"x" * 60 + b"\n"
+    full, rest = divmod(length - len(head) - len(tail), len(line))
+    if rest == 1:  # no '%' line is one byte long
+        full, rest = full - 1, rest + len(line)
+    header = head + line * full + (b"%" + b"c" * (rest - 2) + b"\n" if rest else b"") + tail
+    assert len(header) == length and data[n:n + 1] != b"%"
+    return header + data[n:]
+
+
+@pytest.mark.parametrize("length", [(1 << 16) - 1, 1 << 16, (1 << 16) + 1, 300_000, 3_000_000])
+@pytest.mark.parametrize("end", [True, False])
+def test_raw_header_longer_than_64_kib_is_read_to_its_end(tmp_path: Path, events_dir: Path, length: int, end: bool):
+    # The header used to be parsed from its first 64 KiB only: "the file ends inside its '%' header".
+    src = events_dir / "prophesee_evt3/expelliarmus_evt3_pedestrians_5000.raw"
+    (tmp_path / "long.raw").write_bytes(_raw_with_long_header(src, length, end))
+    header = read_raw_header(tmp_path / "long.raw")
+    assert header.header_bytes == length and header.geometry == (1280, 720) and ("end" in header.fields) == end
+    ev, size = read_events(tmp_path / "long.raw")
+    assert size == (1280, 720)
+    np.testing.assert_array_equal(ev, read_events(src, (1280, 720))[0])
+
+
+def test_raw_header_past_the_16_mib_bound_is_an_error_naming_the_file(tmp_path: Path, events_dir: Path):
+    from megaevent.io.headers import RAW_HEADER_LIMIT
+
+    src = events_dir / "prophesee_evt3/expelliarmus_evt3_pedestrians_5000.raw"
+    assert RAW_HEADER_LIMIT == 16 << 20
+    (tmp_path / "huge.raw").write_bytes(_raw_with_long_header(src, RAW_HEADER_LIMIT + 100, end=True))
+    with pytest.raises(RecordingError, match=r"huge.raw: its '%' header runs past 16,777,216 bytes"):
+        read_events(tmp_path / "huge.raw")
+    # A header of exactly the bound still reads; so does a small bound's growth from a small block.
+    (tmp_path / "edge.raw").write_bytes(_raw_with_long_header(src, 5000, end=False))
+    assert read_raw_header(tmp_path / "edge.raw", head=7, limit=5000).header_bytes == 5000
+    with pytest.raises(RecordingError, match="edge.raw: its '%' header runs past 4,999 bytes"):
+        read_raw_header(tmp_path / "edge.raw", head=7, limit=4999)
+
+
+def test_header_only_raw_longer_than_64_kib_has_no_events(tmp_path: Path):
+    lines = b"% evt 3.0\n% geometry 640x480\n" + b"% comment " + b"y" * 100 + b"\n"
+    (tmp_path / "only.raw").write_bytes(lines + b"% comment\n" * 10_000)
+    assert read_raw_header(tmp_path / "only.raw").payload_bytes == 0
+    (tmp_path / "cut.raw").write_bytes(lines + b"% comment\n" * 10_000 + b"% unterminated")
+    with pytest.raises(TruncatedFileError, match="cut.raw: the file ends inside its '%' header"):
+        read_raw_header(tmp_path / "cut.raw")
+
+
 def test_event_packet_bag_whose_payload_starts_with_percent_decodes_right(tmp_path: Path, events_dir: Path):
     pytest.importorskip("rosbags", reason="rosbags (io extra) is not installed")
     from rosbags.rosbag1 import Reader, Writer

@@ -92,3 +92,94 @@ def test_truncated_bag_is_reported(tmp_path: Path):
     (tmp_path / "cut.bag").write_bytes(data[: len(data) * 2 // 3])
     with pytest.raises(TruncatedFileError, match="cut.bag"):
         read_events(tmp_path / "cut.bag")
+
+
+# The spool file of an event_camera_msgs/EventPacket bag ---------------------------------------
+
+SAMPLE_BAG = "rosbag_event_camera_msgs/event_camera_py_test_events_1.bag"
+
+#: Opens the bag (optionally stalling after the first packet read, so a signal lands while the
+#: spool is being written), says so on stdout, then waits to be signalled.
+CHILD = r"""
+import signal, sys, time
+from megaevent.io import open_recording
+from megaevent.io import sources
+
+bag, stall, handler = sys.argv[1], sys.argv[2] == "stall", sys.argv[3]
+if handler == "exit":
+    def on_term(signum, frame):
+        raise SystemExit(3)
+    signal.signal(signal.SIGTERM, on_term)
+if stall:
+    messages = sources.BagSource._messages
+    def slow(self, *args, **kwargs):
+        for k, item in enumerate(messages(self, *args, **kwargs)):
+            if k == 1:
+                print("spooling", flush=True)
+                time.sleep(60)
+            yield item
+    sources.BagSource._messages = slow
+rec = open_recording(bag)
+print("open", rec.n_events, len(rec.read()), flush=True)
+time.sleep(60)
+"""
+
+
+def run_and_terminate(tmp_path: Path, bag: Path, stall: bool, handler: str = "default"):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    tmpdir = tmp_path / "tmpdir"
+    tmpdir.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmpdir), "TEMP": str(tmpdir), "TMP": str(tmpdir)}
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(bag), "stall" if stall else "-", handler], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = child.stdout.readline()  # type: ignore[union-attr]
+        assert line.startswith("spooling" if stall else "open"), (line, child.stderr.read())  # type: ignore[union-attr]
+        if stall:  # the spool file exists while it is being written, in the private TMPDIR
+            assert [p.name for p in tmpdir.iterdir() if p.name.startswith("megaevent-bag-")], list(tmpdir.iterdir())
+        child.send_signal(signal.SIGTERM)
+        child.wait(30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    return child.returncode, line, sorted(p.name for p in tmpdir.iterdir())
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "SIGKILL"), reason="POSIX signals")
+@pytest.mark.parametrize("stall", [False, True], ids=["open", "while-spooling"])
+def test_sigterm_leaves_no_spool_file_and_still_terminates(tmp_path: Path, events_dir: Path, stall: bool):
+    import signal
+
+    rc, line, left = run_and_terminate(tmp_path, events_dir / SAMPLE_BAG, stall)
+    assert left == []  # no megaevent-bag-*.raw behind, as after Ctrl-C
+    assert rc == -signal.SIGTERM  # SIGTERM's default action is kept: the process died of it
+    if not stall:
+        assert line.split() == ["open", "343474", "343474"]
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "SIGKILL"), reason="POSIX signals")
+def test_sigterm_during_spooling_runs_the_programs_own_handler_and_leaves_no_spool_file(tmp_path: Path, events_dir: Path):
+    rc, _, left = run_and_terminate(tmp_path, events_dir / SAMPLE_BAG, stall=True, handler="exit")
+    assert rc == 3 and left == []
+
+
+def test_spool_file_is_gone_once_eventcv_has_it_open_and_reads_still_work(tmp_path: Path, events_dir: Path, monkeypatch):
+    import signal
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    before = signal.getsignal(signal.SIGTERM)
+    with open_recording(events_dir / SAMPLE_BAG) as rec:
+        assert list(tmp_path.iterdir()) == []
+        assert signal.getsignal(signal.SIGTERM) is before  # the handler set while spooling is taken back
+        full = rec.read()
+        assert len(full) == 343474
+        t = full["t"]
+        mid = int(t[len(t) // 2])
+        np.testing.assert_array_equal(rec.read(mid, mid + 20_000), full[(t >= mid) & (t < mid + 20_000)])
+    assert list(tmp_path.iterdir()) == []

@@ -32,13 +32,16 @@ from .base import Dataset, DatasetFileError, Pair, RecordingRef, WindowSet, asse
 
 SENSOR_SIZE = (1280, 720)
 SLICE_US = 50_000  # query_slices.csv indexes 50 ms windows
+#: Every file of the layout is read as UTF-8 less a leading byte-order mark (Excel writes one; as
+#: plain UTF-8 it would rename the first CSV column and make the first JSON line invalid).
+ENCODING = "utf-8-sig"
 
 
 def partitions(session: Path, dataset: str) -> List[Tuple[str, int, int]]:
     """Kept partitions in index order: (file name, first event µs, last event µs)."""
     path = require(session / "partitions.jsonl", dataset, f"the partition log of {session.name}")
     closed: Dict[int, Tuple[str, int, int]] = {}
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(path.read_text(encoding=ENCODING).splitlines(), 1):
         if not line.strip():
             continue
         try:
@@ -51,14 +54,14 @@ def partitions(session: Path, dataset: str) -> List[Tuple[str, int, int]]:
 
 
 def session_clock(session: Path, dataset: str) -> Tuple[Track, Clock]:
-    sync = json.loads(require(session / "derived" / "sync.json", dataset, f"the clock sync of {session.name}").read_text())
+    sync = json.loads(require(session / "derived" / "sync.json", dataset, f"the clock sync of {session.name}").read_text(encoding=ENCODING))
     try:
         alpha = float(sync["camera"]["alpha"])
         offset_ns = float(sync["camera"]["beta_prime_ns"]) + float(sync["anchor"]["delta_ns"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{session / 'derived' / 'sync.json'}: needs camera.alpha, camera.beta_prime_ns and anchor.delta_ns ({exc})") from None
     gps_path = require(session / "derived" / "gps_interp.csv", dataset, f"the GPS track of {session.name}")
-    with open(gps_path, newline="") as f:
+    with open(gps_path, newline="", encoding=ENCODING) as f:
         rows = list(csv.DictReader(f))
     if not rows or not {"time_laptop_ns", "lat", "lon", "in_gap"} <= set(rows[0]):
         raise ValueError(f"{gps_path}: needs columns time_laptop_ns, lat, lon, in_gap")
@@ -83,7 +86,7 @@ class Springfield(Dataset):
             raise DatasetFileError(f"{self.name}: the database folder is missing: expected {db_root}")
         db_sessions = sorted(p for p in db_root.iterdir() if p.is_dir())
         slices_path = require(self.root / "queries" / "query_slices.csv", self.name, "the query list")
-        with open(slices_path, newline="") as f:
+        with open(slices_path, newline="", encoding=ENCODING) as f:
             slices = [r for r in csv.DictReader(f) if r.get("sweep") in self.sweeps]
         q_sessions = list(dict.fromkeys((r["sweep"], r["session"]) for r in slices))
         q_dirs = [self.root / "queries" / f"query_{sw}" / s for sw, s in q_sessions]

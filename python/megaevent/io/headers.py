@@ -87,12 +87,36 @@ class RawHeader:
         return next((size for key, size in _PLUGIN_HINTS if key in plugin), None)
 
 
-def read_raw_header(path: Path, head: int = 1 << 16) -> RawHeader:
-    """Parses the ``%`` header of a Prophesee RAW file and checks the payload length."""
+#: The longest ``%`` header a RAW file may have; longer is taken for a damaged or non-RAW file.
+RAW_HEADER_LIMIT = 16 << 20
+
+
+def _read_marked_header(path: Path, marker: bytes, head: int, limit: int) -> Tuple[int, Dict[str, str], bool]:
+    """Reads the leading bytes of a file in growing blocks (``head``, then doubling) until its
+    ``marker`` header has ended (its end line, or a first line without the marker) or the file
+    has, and returns ``_header_lines``' result on them. A header longer than ``limit`` bytes is an error."""
     with open(path, "rb") as f:
+        head = max(1, head)
         data = f.read(head)
+        eof = len(data) < head
+        while True:
+            n, fields, unterminated = _header_lines(data, marker)
+            if n < len(data) or eof:  # a byte past the header was read, or the whole file was
+                return n, fields, unterminated
+            if len(data) > limit:
+                raise RecordingError(path, f"its '{marker.decode()}' header runs past {limit:,} bytes without ending "
+                                           "(no '% end' line and no payload byte): it is not a RAW header, or the file is damaged")
+            want = min(len(data), limit + 1 - len(data))  # one byte past the limit tells a header of exactly `limit` bytes
+            more = f.read(want)
+            data += more
+            eof = len(more) < want
+
+
+def read_raw_header(path: Path, head: int = 1 << 16, limit: int = RAW_HEADER_LIMIT) -> RawHeader:
+    """Parses the ``%`` header of a Prophesee RAW file and checks the payload length. The header
+    is read in growing blocks from ``head`` bytes, so its length is bounded only by ``limit``."""
+    n, fields, unterminated = _read_marked_header(path, b"%", head, limit)
     size = path.stat().st_size
-    n, fields, unterminated = _header_lines(data, b"%")
     if unterminated:
         raise TruncatedFileError(path, "the file ends inside its '%' header")
     fmt = fields.get("format", "")

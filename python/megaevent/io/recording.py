@@ -24,7 +24,7 @@ from .._numbers import integer as _integer
 from ..events import EVENT_DTYPE
 from .errors import SensorSizeError, UnsortedEventsError
 from .headers import SensorSize
-from .sources import _END, ArraySource, Source, compact, open_source
+from .sources import _END, _START, ArraySource, Source, compact, open_source
 
 PathLike = Union[str, Path]
 #: When ``batch_size`` is not given, a batch holds at most MAX_BATCH windows, BATCH_BYTES of
@@ -207,7 +207,7 @@ class EventRecording:
         step = max(1, int((last - first + 1) * chunk_events / n))
         t = first
         while t <= last:
-            yield src.read(t, t + step)
+            yield src.read(t, min(t + step, _END))  # the last chunk may reach past int64: it reads to the end
             t += step
 
     # ------------------------------------------------------------------------------------
@@ -235,8 +235,10 @@ class EventRecording:
         """Events with ``t_start <= t < t_end`` in the source's own record layout (no copy where
         the source allows), checked and hot-pixel filtered. ``check_bounds=False`` leaves the
         sensor check to the renderer, which makes it anyway."""
-        t0 = -_END if t_start is None else int(t_start)
-        t1 = _END if t_end is None else int(t_end)
+        # No bound reads every event, whatever its timestamp (the sources read the int64 extremes
+        # as "from the start" / "to the end"); given bounds past them are clamped to them.
+        t0 = _START if t_start is None else max(int(t_start), _START)
+        t1 = _END if t_end is None else min(int(t_end), _END)
         ev = self.source.read(t0, t1)
         _check_sorted(self.path, ev["t"], 0)
         return self._filtered(ev, check_bounds)
@@ -415,10 +417,12 @@ def read_events(path: Union[PathLike, np.ndarray], sensor_size: Optional[Sequenc
         if not sort:
             return EventArray(rec.read(t_start, t_end), rec.sensor_size)
         src = rec.source
-        ev = compact(rec._filtered(src.events if isinstance(src, ArraySource) else src.read(-_END, _END)))
+        ev = compact(rec._filtered(src.events if isinstance(src, ArraySource) else src.read(_START, _END)))
         ev = ev[np.argsort(ev["t"], kind="stable")]
-        lo, hi = np.searchsorted(ev["t"], [-_END if t_start is None else t_start, _END if t_end is None else t_end])
-        return EventArray(ev[lo:hi], rec.sensor_size)
+        t = ev["t"]
+        lo = 0 if t_start is None or int(t_start) <= _START else int(np.searchsorted(t, int(t_start)))
+        hi = len(ev) if t_end is None or int(t_end) >= _END else int(np.searchsorted(t, int(t_end)))
+        return EventArray(ev[lo:max(lo, hi)], rec.sensor_size)
 
 
 def iter_windows(path: Union[PathLike, np.ndarray, EventRecording], window_us: int = 50_000, representation: str = "accumulate",

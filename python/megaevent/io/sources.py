@@ -18,11 +18,13 @@ import atexit
 import functools
 import os
 import shutil
+import signal
 import struct
 import tempfile
+import threading
 import zipfile
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -33,7 +35,13 @@ from .headers import SensorSize, read_aedat2_header, read_aedat4_header, read_da
 #: eventcv's ``(N, 4)`` uint64 rows ``x, y, t, p`` seen as records, without a copy.
 ECV_DTYPE = np.dtype({"names": ["x", "y", "t", "p"], "formats": ["<u8", "<u8", "<i8", "<u8"],
                       "offsets": [0, 8, 16, 24], "itemsize": 32})
-_END = (1 << 62)  # "to the end of the recording", in µs
+#: ``read(t0, t1)`` bounds meaning "from the start" / "to the end of the recording": the int64
+#: extremes. A source reads every event for them, whatever its timestamp, those bounds included
+#: (``t1 == _END`` is not an exclusive bound that would drop an event at the int64 maximum), but
+#: for eventcv's formats: its slice end is exclusive, so there only an event at exactly the int64
+#: maximum is not read.
+_START = -(1 << 63)
+_END = (1 << 63) - 1
 
 
 def compact(events: np.ndarray) -> np.ndarray:
@@ -100,7 +108,10 @@ class EventcvSource(Source):
     _MARGIN_US = 256
 
     def _slice(self, t0: int, t1: int) -> np.ndarray:
-        rows = self._reader.slice(t0_us=int(t0), t1_us=int(min(t1, _END))).numpy()
+        """eventcv's ``[t0, t1)``, the bounds clamped to int64 (eventcv's type). They are always
+        given: eventcv's omitted end is not the end of the file (it drops the events of the last
+        TIME words of an EVT 3.0 file), while ``t1_us`` = the int64 maximum reads them all."""
+        rows = self._reader.slice(t0_us=int(max(t0, _START)), t1_us=int(min(t1, _END))).numpy()
         if rows.ndim != 2 or rows.shape[1] != 4 or rows.dtype != np.uint64:
             raise RecordingError(self.path, f"eventcv returned {rows.dtype} {rows.shape}, not (N, 4) uint64 rows")
         return np.ascontiguousarray(rows).view(ECV_DTYPE).reshape(-1)
@@ -117,12 +128,16 @@ class EventcvSource(Source):
             self._last = self.time_range()[1]  # type: ignore[index]
         margin = self._MARGIN_US
         while True:
-            stop = _END if t1 + margin > self._last else t1 + margin
+            # Python integers: t1 + margin cannot overflow; past the last event (or past int64) the
+            # read goes to the end of the file (_END), as it does for t1 == _END itself.
+            stop = _END if t1 + margin > min(self._last, _END) else t1 + margin
             ev = self._slice(t0, stop)
             t = ev["t"]
             if stop >= _END or (len(t) and t[-1] >= t1):
                 break
             margin *= 2
+        if t1 >= _END:
+            return ev
         i = int(np.searchsorted(t, t1, side="left"))
         if i < len(t) and bool((t[i:] < t1).any()):  # unsorted: keep through the last early event, so the order check sees it
             i = int(np.flatnonzero(t < t1)[-1]) + 1
@@ -260,7 +275,8 @@ class ArraySource(Source):
     def read(self, t0: int, t1: int) -> np.ndarray:
         # Sortedness is checked on what is returned; searchsorted on an unsorted column would
         # still return a slice, and the check then names the first backwards step in it.
-        i0, i1 = np.searchsorted(self._t, [t0, t1], side="left")
+        i0 = 0 if t0 <= _START else int(np.searchsorted(self._t, t0, side="left"))
+        i1 = len(self._t) if t1 >= _END else int(np.searchsorted(self._t, t1, side="left"))
         return self.events[i0:max(i0, i1)]
 
     def read_all(self) -> np.ndarray:
@@ -527,7 +543,7 @@ class Hdf5Source(Source):
     def read(self, t0: int, t1: int) -> np.ndarray:
         if t1 <= t0 or not self.n_events:
             return self.read_index(0, 0)
-        i0 = self._search(self._native(t0))
+        i0 = self._search(self._native(t0)) if t0 > _START else 0
         i1 = self._search(self._native(t1)) if t1 < _END else self.n_events
         return self.read_index(i0, max(i0, i1))
 
@@ -567,12 +583,56 @@ def _parse_event_array(raw: bytes) -> Tuple[int, int, np.ndarray]:
     return width, height, out
 
 
+def _unlink_quietly(path: Path) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def _remove_on_sigterm(path: Path) -> Callable[[], None]:
+    """Makes a SIGTERM remove ``path`` while it is being written; returns the undo.
+
+    Under SIGTERM's default action the process dies without running ``atexit``, so a file it was
+    writing stays behind (a SLURM time limit, ``kill``). Where that default is in force, and only
+    in the main thread (the only one that may set handlers), a handler is set that removes the
+    file, puts the default back and sends itself SIGTERM again: the process still dies of SIGTERM.
+    A Python handler already set (or SIG_IGN, or a handler from C) is left alone: whatever such a
+    handler raises unwinds through the writer, which removes the file on its way out."""
+    sig = getattr(signal, "SIGTERM", None)
+    if sig is None or threading.current_thread() is not threading.main_thread() or signal.getsignal(sig) is not signal.SIG_DFL:
+        return lambda: None
+
+    def on_term(signum: int, frame: Any) -> None:
+        _unlink_quietly(path)
+        signal.signal(sig, signal.SIG_DFL)
+        os.kill(os.getpid(), sig)
+
+    try:
+        signal.signal(sig, on_term)
+    except (ValueError, OSError):
+        return lambda: None
+
+    def undo() -> None:
+        if signal.getsignal(sig) is on_term:  # not one set since, by someone else
+            signal.signal(sig, signal.SIG_DFL)
+
+    return undo
+
+
 class BagSource(Source):
     """ROS1 bags through ``rosbags``. ``dvs_msgs/EventArray`` (and Prophesee's identical
     ``prophesee_event_msgs/EventArray``) messages are indexed once (first and last event time
     of every message), then read message by message. ``event_camera_msgs/EventPacket`` messages
     carry raw EVT 3.0 (or 2.0) bytes: their payloads are written, in order, to a temporary
-    ``.raw`` file that eventcv then decodes and indexes, so their decoding is eventcv's."""
+    ``.raw`` file that eventcv then decodes and indexes, so their decoding is eventcv's.
+
+    That spool file (``megaevent-bag-*.raw`` in the temporary directory) is removed as soon as
+    eventcv has opened it: eventcv maps the file when it opens it and reads every slice from that
+    mapping, never from the path again, so nothing is left behind however the process ends
+    (SIGTERM, SIGKILL). While it is being written, a SIGTERM under the default action removes it
+    (see ``_remove_on_sigterm``) and an exception (Ctrl-C) does; where the file cannot be removed
+    while open (Windows), ``close()`` or the exit of the process removes it."""
 
     def __init__(self, path: Path, topic: Optional[str] = None) -> None:
         try:
@@ -647,7 +707,25 @@ class BagSource(Source):
         store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
         fd, name = tempfile.mkstemp(prefix="megaevent-bag-", suffix=".raw")
         self._tmp = Path(name)
-        atexit.register(self._tmp.unlink, missing_ok=True)
+        remove = functools.partial(_unlink_quietly, self._tmp)
+        atexit.register(remove)
+        undo_sigterm = _remove_on_sigterm(self._tmp)
+        try:
+            self._write_spool(fd, store, conn)
+            try:  # before the SIGTERM handler goes: eventcv has the file mapped and never reopens the path
+                os.unlink(self._tmp)
+            except OSError:  # an open file cannot be removed here (Windows): close() or atexit removes it
+                pass
+            else:
+                atexit.unregister(remove)
+        except BaseException:
+            remove()
+            atexit.unregister(remove)
+            raise
+        finally:
+            undo_sigterm()
+
+    def _write_spool(self, fd: int, store: Any, conn: Any) -> None:
         encoding: Optional[str] = None
         size: Optional[Tuple[int, int]] = None
         evt = "3.0"
@@ -693,15 +771,16 @@ class BagSource(Source):
             return self._spool.read(t0, t1)
         if t1 <= t0 or not self.n_events:
             return np.zeros(0, EVENT_DTYPE)
+        t0, t1 = max(t0, _START), min(t1, _END)
         i0 = int(np.searchsorted(self._last_max, t0, side="left"))
-        i1 = int(np.searchsorted(self._first, t1, side="left")) if np.all(np.diff(self._first) >= 0) else len(self._first)
+        i1 = int(np.searchsorted(self._first, t1, side="left")) if t1 < _END and np.all(np.diff(self._first) >= 0) else len(self._first)
         if i0 >= i1:
             return np.zeros(0, EVENT_DTYPE)
         parts = []
         for _, _, raw in self._messages(start=int(self._stamps[i0:i1].min()), stop=int(self._stamps[i0:i1].max()) + 1):
             ev = _parse_event_array(raw)[2]
-            if len(ev) and ev["t"][-1] >= t0 and ev["t"][0] < t1:
-                parts.append(ev[(ev["t"] >= t0) & (ev["t"] < t1)])
+            if len(ev) and ev["t"][-1] >= t0 and (t1 >= _END or ev["t"][0] < t1):
+                parts.append(ev[(ev["t"] >= t0) & ((ev["t"] < t1) | (t1 >= _END))])
         return np.concatenate(parts) if parts else np.zeros(0, EVENT_DTYPE)
 
     def close(self) -> None:
