@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Optional, Tuple
 
+import numpy as np
+
 
 def integer(value) -> Optional[int]:
     """`value` as an int when it is a whole number, else None for the caller to name."""
@@ -15,6 +17,14 @@ def integer(value) -> Optional[int]:
     except (TypeError, ValueError, OverflowError):  # OverflowError: an infinity
         return None
     return whole if whole == value else None
+
+
+def not_whole(arr: np.ndarray) -> np.ndarray:
+    """Mask of the entries of a numeric array that are not whole numbers (fractions, NaN, inf);
+    all False for an integer array."""
+    if arr.dtype.kind != "f":
+        return np.zeros(arr.shape, bool)
+    return ~(np.isfinite(arr) & (arr == np.round(arr)))
 
 
 def seeds(seed, first_index, count: int) -> Tuple[int, int]:

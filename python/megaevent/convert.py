@@ -370,6 +370,12 @@ def scan_outputs(dst: Path) -> Tuple[set, List[Tuple[str, Path]]]:
     return existing, temps
 
 
+def _temp_beside(path: Path) -> Path:
+    """The temporary name of a file this process writes whole and renames onto ``path`` (swept
+    like the core's temporaries if a kill leaves it)."""
+    return path.with_name(f".{path.name}.{os.getpid()}-0{_core.temp_suffix()}")
+
+
 def _read_settings(path: Path) -> Optional[Dict[str, Any]]:
     if not path.is_file():
         return None
@@ -385,7 +391,7 @@ def _read_settings(path: Path) -> Optional[Dict[str, Any]]:
 
 def _write_settings(dst: Path, data: Dict[str, Any]) -> None:
     path = dst / SETTINGS_FILE
-    tmp = dst / f".{SETTINGS_FILE}.{os.getpid()}-0{_core.temp_suffix()}"
+    tmp = _temp_beside(path)
     try:
         tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
         os.replace(tmp, path)
@@ -876,7 +882,7 @@ def _compact_manifest(
     an earlier ``ok`` record, if any); else an earlier failure. Sources never attempted are left
     out. While the overwrite ``overwrite`` is in progress, the ``ok`` records of the sources in
     ``tagged`` (replaced by it) carry its id. Written atomically."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-0{_core.temp_suffix()}")
+    tmp = _temp_beside(path)
     with open(tmp, "w", encoding="utf-8", errors="surrogateescape") as f:
         for j in jobs:
             rec = this_run.get(j.source)

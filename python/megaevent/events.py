@@ -6,6 +6,8 @@ from typing import Tuple
 
 import numpy as np
 
+from ._numbers import not_whole
+
 #: The dtype megaevent produces: tonic's field names, ``t`` in microseconds, ``p`` 1 = ON, 0 = OFF.
 EVENT_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("t", "<i8"), ("p", "i1")])
 
@@ -16,8 +18,9 @@ def _checked(name: str, col: np.ndarray, field: np.dtype) -> np.ndarray:
     """`col` when its values are whole and fit `field`: an assignment would wrap 65541 to 5 (a
     pixel on the sensor) or truncate 1.7 to 1 without a word."""
     if col.dtype.kind == "f":
-        if not np.isfinite(col).all() or (col != np.round(col)).any():
-            raise ValueError(f"{name} must hold whole numbers, got {col[~(np.isfinite(col) & (col == np.round(col)))][0].item()!r}")
+        bad = not_whole(col)
+        if bad.any():
+            raise ValueError(f"{name} must hold whole numbers, got {col[bad][0].item()!r}")
     elif col.dtype.kind not in "biu":
         raise TypeError(f"{name} must hold numbers, got dtype {col.dtype}")
     if col.size and field.kind in "iu":

@@ -19,6 +19,7 @@ import numpy as np
 from . import _core
 from ._columns import EventsLike, event_spec
 from ._numbers import integer as _integer
+from ._numbers import not_whole
 
 Representation = Literal["accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface"]
 REPRESENTATIONS: Tuple[str, ...] = ("accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface")
@@ -75,7 +76,7 @@ def _table(table) -> np.ndarray:
     if arr.dtype.kind == "i":
         return np.ascontiguousarray(arr, dtype=np.int64)
     if arr.dtype.kind == "f":
-        bad = ~(np.isfinite(arr) & (arr == np.round(arr)) & (arr >= -(2.0**63)) & (arr < 2.0**63))
+        bad = not_whole(arr) | (arr < -(2.0**63)) | (arr >= 2.0**63)
     elif arr.dtype.kind == "u":
         bad = arr > _INT64.max
     else:

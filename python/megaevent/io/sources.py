@@ -28,6 +28,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .._numbers import not_whole
 from ..events import EVENT_DTYPE
 from .errors import MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsupportedFormatError
 from .headers import SensorSize, read_aedat2_header, read_aedat4_header, read_dat_header, read_raw_header
@@ -327,7 +328,7 @@ def _open_numpy(path: Path) -> ArraySource:
             raise RecordingError(path, f"the .npz holds {sorted(data.files)}; expected x, y, t, p or one structured array")
         if "sensor_size" in keys:
             given = np.asarray(data["sensor_size"]).reshape(-1)
-            if len(given) not in (2, 3) or not np.all(np.equal(np.mod(given, 1), 0)):  # (W, H) or tonic's (W, H, polarities)
+            if len(given) not in (2, 3) or given.dtype.kind not in "biuf" or not_whole(given).any():  # (W, H) or tonic's (W, H, polarities)
                 raise RecordingError(path, f"sensor_size holds {given.tolist()}; expected (width, height) or (width, height, 2)")
             stated = (int(given[0]), int(given[1]))
         elif "resolution" in keys:  # the I2E fork's convention: [H, W]

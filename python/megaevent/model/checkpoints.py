@@ -122,7 +122,7 @@ def _torch_load(path: Path) -> Any:
                 return torch.load(path, map_location="cpu", weights_only=True)
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # UnpicklingError for pickled objects, RuntimeError for a broken file
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        first = _first_line(exc)
         raise ValueError(
             f"{path}: cannot be read safely as a tensor checkpoint (torch.load(weights_only=True): {first}); "
             "only plain tensor checkpoints and safetensors files are accepted, nothing is unpickled"
