@@ -8,8 +8,9 @@ are looped to about ``--seconds`` of recording and written to temporary files: t
 word by word (its TIME_HIGH words shifted, so the file is a valid longer recording), the AEDAT
 4.0 one through eventcv's writer. Then, on the same file and in the same run:
 
-* megaevent: ``EventRecording.iter_windows(50 ms, rep)`` — eventcv decodes slices of the file,
-  the Rust kernels render a batch of windows (32 by default) per ``render_table`` call;
+* megaevent: ``EventRecording.iter_windows(50 ms, rep)`` — the Rust core decodes the EVT 2.0
+  file's range of each batch (eventcv decodes the AEDAT 4.0 one), the Rust kernels render a batch
+  of windows (up to 32, at most about 2 M events) per ``render_table`` call;
 * eventcv: ``eventcv.open(path, dt_ms=50, repr=...)``, rendered 32 frames per ``batch()`` call
   (accumulate is eventcv's ``redblue``, countmask its ``countmask``, histogram its ``polarity``,
   voxel its ``voxel``);

@@ -19,7 +19,9 @@ from typing import Any, Iterator, List, NamedTuple, Optional, Sequence, Tuple, U
 
 import numpy as np
 
+from .. import _core
 from .. import frames as _frames
+from .._columns import event_spec
 from .._numbers import integer as _integer
 from ..events import EVENT_DTYPE
 from .errors import SensorSizeError, UnsortedEventsError
@@ -30,8 +32,11 @@ PathLike = Union[str, Path]
 #: When ``batch_size`` is not given, a batch holds at most MAX_BATCH windows, BATCH_BYTES of
 #: frames and, at the recording's mean event rate, BATCH_EVENTS events: memory stays bounded
 #: (about 2 x (BATCH_EVENTS x 32 B + BATCH_BYTES) with prefetching) whatever the file's length.
+#: 2 M events (26 MB of EVT 2.0 records) rather than 8 M: glibc reuses blocks that size, while
+#: every larger one is a fresh mapping whose page faults took half a windowed pass (measured on
+#: a 20 s EVT 2.0 recording: 1.21 s a pass with 8 M, 0.66 s with 2 M).
 BATCH_BYTES = 256 << 20
-BATCH_EVENTS = 8_000_000
+BATCH_EVENTS = 2_000_000
 MAX_BATCH = 32
 
 
@@ -130,7 +135,7 @@ class EventRecording:
         self._range: Optional[Tuple[int, int]] = None
         self._range_known = False
         if isinstance(self.source, ArraySource) and _check_array_order:
-            _check_sorted(self.path, self.source.events["t"], 0)
+            _check_sorted(self.path, self.source.events)
 
     # ------------------------------------------------------------------------------------
     @property
@@ -240,7 +245,7 @@ class EventRecording:
         t0 = _START if t_start is None else max(int(t_start), _START)
         t1 = _END if t_end is None else min(int(t_end), _END)
         ev = self.source.read(t0, t1)
-        _check_sorted(self.path, ev["t"], 0)
+        _check_sorted(self.path, ev)
         return self._filtered(ev, check_bounds)
 
     def read(self, t_start: Optional[int] = None, t_end: Optional[int] = None) -> np.ndarray:
@@ -320,9 +325,8 @@ class EventRecording:
         offset = 0
         for t0, t1, a, b in spans:
             ev = self.read_raw(t0, t1, check_bounds=False)
-            t = ev["t"]
-            table[a:b, 0] = offset + np.searchsorted(t, wins[a:b, 0], side="left")
-            table[a:b, 1] = offset + np.searchsorted(t, ends[a:b], side="left")
+            table[a:b, 0] = offset + _search_sorted(ev, wins[a:b, 0])
+            table[a:b, 1] = offset + _search_sorted(ev, ends[a:b])
             parts.append(ev)
             offset += len(ev)
         table[:, 2:] = wins
@@ -375,14 +379,42 @@ def _hot_list(hot: Union[None, PathLike, np.ndarray, Sequence[Tuple[int, int]]])
     return arr
 
 
-def _check_sorted(path: Optional[Path], t: np.ndarray, base: int) -> None:
-    if len(t) > 1:
-        back = t[1:] < t[:-1]
-        if back.any():
-            i = int(np.flatnonzero(back)[0]) + 1
-            raise UnsortedEventsError(path, f"timestamps go backwards at event {base + i} of the read (t={int(t[i])} µs after "
-                                            f"{int(t[i - 1])} µs); windows need time-sorted events. read_events(..., sort=True) "
-                                            "sorts a recording that fits in memory")
+def _time_spec(events: np.ndarray) -> Optional[Any]:
+    """The core's view of a structured array's ``t`` (no copy), or None where only NumPy compares
+    it exactly: uint64 times that end at or past 2^63 - 1, which the core saturates (were they
+    sorted as saturated, a last time below it bounds them all)."""
+    t = events["t"]
+    if t.dtype == np.uint64 and len(t) and int(t[-1]) >= _END:
+        return None
+    return event_spec(events, need_time=True)[2]
+
+
+def _check_sorted(path: Optional[Path], events: np.ndarray) -> None:
+    """An error at the first timestamp that goes backwards. The core reads the field in place:
+    NumPy's ``t[1:] < t[:-1]`` on a strided field made two temporaries a read."""
+    t = events["t"]
+    if len(t) < 2:
+        return
+    spec = _time_spec(events)
+    if spec is not None:
+        first = _core.first_unsorted(spec)
+    else:
+        back = np.flatnonzero(t[1:] < t[:-1])
+        first = int(back[0]) + 1 if len(back) else None
+    if first is not None:
+        i = int(first)
+        raise UnsortedEventsError(path, f"timestamps go backwards at event {i} of the read (t={int(t[i])} µs after "
+                                        f"{int(t[i - 1])} µs); windows need time-sorted events. read_events(..., sort=True) "
+                                        "sorts a recording that fits in memory")
+
+
+def _search_sorted(events: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``np.searchsorted(events["t"], values, side="left")`` of sorted events, found in place
+    (NumPy copies a strided field first: most of a windowed pass over a recording)."""
+    spec = _time_spec(events)
+    if spec is None:
+        return np.searchsorted(events["t"], values, side="left")
+    return _core.search_sorted(spec, np.ascontiguousarray(values, dtype=np.int64))
 
 
 def _window_table(windows: np.ndarray) -> np.ndarray:

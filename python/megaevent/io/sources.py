@@ -7,7 +7,8 @@ that the renderer does not need (eventcv hands over ``(N, 4)`` uint64 rows, whic
 not converted). ``megaevent.io.EventRecording`` adds validation, hot-pixel filtering and windows.
 
 Which formats are lazy (read window by window, memory bounded by the window, not the file):
-Prophesee RAW EVT 2.0/3.0 (eventcv's sparse byte/time index), HDF5 (binary search on the
+Prophesee RAW EVT 2.0 (decoded by the Rust core from the mapped file, :mod:`megaevent.io.evt2`),
+EVT 3.0 (eventcv's sparse byte/time index), HDF5 (binary search on the
 timestamps on disk) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
 whole when they are opened; AEDAT 2.0 is decoded here, whole, with NumPy.
 """
@@ -149,10 +150,14 @@ class EventcvSource(Source):
             self._cleanup()
 
 
-def open_raw(path: Path) -> EventcvSource:
+def open_raw(path: Path) -> Source:
     header = read_raw_header(path)
     if header.encoding == "evt21":
         raise UnsupportedFormatError(path, "EVT 2.1 is not decoded by eventcv; convert the file to EVT 3.0 with Metavision")
+    if header.encoding == "evt2":
+        from .evt2 import Evt2Source  # imports this module for Source
+
+        return Evt2Source(path, header)
     if "end" in header.fields and header.payload_bytes:
         with open(path, "rb") as f:
             f.seek(header.header_bytes)

@@ -1,7 +1,7 @@
 //! megaevent-core: the pure-Rust kernels of megaevent.
 //!
 //! Events in ([`column`]), fixed windows ([`window`]), per-pixel counts ([`counts`]), NumPy's
-//! percentile computed exactly ([`percentile`]), event frames ([`render`], [`batch`]) and
+//! percentile computed exactly ([`percentile`]), Prophesee EVT 2.0 payloads ([`evt2`]), event frames ([`render`], [`batch`]) and
 //! training noise ([`noise`]), image files ([`imaging`]) and dataset conversion ([`convert`]). No Python here: the `megaevent-py` crate only converts types.
 
 pub mod batch;
@@ -9,6 +9,7 @@ pub mod column;
 pub mod convert;
 pub mod counts;
 pub mod error;
+pub mod evt2;
 mod filing;
 pub mod i2e;
 pub mod imaging;

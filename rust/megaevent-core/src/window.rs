@@ -7,6 +7,7 @@
 
 use crate::column::Column;
 use crate::error::{Error, Result};
+use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug)]
 pub struct WindowSpec {
@@ -32,24 +33,40 @@ pub struct Window {
     pub t_end: i64,
 }
 
-/// Errors on the first timestamp that goes backwards.
+/// Errors on the first timestamp that goes backwards. Long columns are checked in parallel
+/// slices, each from the last time of the slice before it; the error is the column's first.
 pub fn check_sorted(t: &Column) -> Result<()> {
-    let mut prev = i64::MIN;
-    let mut buf = [0i64; crate::column::CHUNK];
-    let mut start = 0;
-    while start < t.len() {
-        let n = buf.len().min(t.len() - start);
-        t.fill(start, &mut buf[..n]);
-        for (k, &v) in buf[..n].iter().enumerate() {
-            if v < prev {
-                let index = start + k;
-                return Err(Error::Unsorted { index, t: v, prev_index: index - 1, prev });
+    const SLICE: usize = 1 << 16;
+    let first_back = |s: usize| -> Option<(usize, i64, i64)> {
+        let (start, end) = (s * SLICE, ((s + 1) * SLICE).min(t.len()));
+        let mut prev = if start == 0 { i64::MIN } else { t.get(start - 1) };
+        let mut buf = [0i64; crate::column::CHUNK];
+        let mut at = start;
+        while at < end {
+            let n = buf.len().min(end - at);
+            t.fill(at, &mut buf[..n]);
+            for (k, &v) in buf[..n].iter().enumerate() {
+                if v < prev {
+                    return Some((at + k, v, prev));
+                }
+                prev = v;
             }
-            prev = v;
+            at += n;
         }
-        start += n;
+        None
+    };
+    let slices = t.len().div_ceil(SLICE);
+    let found = if slices > 1 { (0..slices).into_par_iter().find_map_first(first_back) } else { (0..slices).find_map(first_back) };
+    match found {
+        Some((index, v, prev)) => Err(Error::Unsorted { index, t: v, prev_index: index - 1, prev }),
+        None => Ok(()),
     }
-    Ok(())
+}
+
+/// For each of `values`, the first index whose timestamp is `>= value` in the sorted column
+/// (NumPy's `searchsorted(t, values, side="left")`, without copying a strided column first).
+pub fn search_sorted(t: &Column, values: &[i64]) -> Vec<usize> {
+    values.iter().map(|&v| lower_bound(t, v, 0)).collect()
 }
 
 /// First index whose timestamp is `>= value` in the sorted column.
@@ -125,6 +142,14 @@ mod tests {
     }
 
     #[test]
+    fn search_sorted_finds_the_first_index_at_or_after_each_value() {
+        let bytes = col(&[3, 5, 5, 9]);
+        let t = Column::dense(&bytes, Dtype::I64).unwrap();
+        assert_eq!(search_sorted(&t, &[i64::MIN, 3, 4, 5, 6, 9, 10, i64::MAX]), vec![0, 0, 1, 1, 3, 3, 4, 4]);
+        assert!(search_sorted(&Column::dense(&[], Dtype::I64).unwrap(), &[1]) == vec![0]);
+    }
+
+    #[test]
     fn complete_windows_only_by_default() {
         let bytes = col(&[0, 10, 49, 50, 99, 120]);
         let t = Column::dense(&bytes, Dtype::I64).unwrap();
@@ -154,6 +179,19 @@ mod tests {
         let bytes = col(&[0, 10, 5]);
         let err = windows(&Column::dense(&bytes, Dtype::I64).unwrap(), WindowSpec::new(20)).unwrap_err();
         assert!(matches!(err, Error::Unsorted { index: 2, .. }));
+    }
+
+    #[test]
+    fn the_first_backward_step_is_found_across_parallel_slices() {
+        // Steps back at a slice boundary and inside later slices: the first is reported.
+        let mut v: Vec<i64> = (0..300_000).collect();
+        v[1 << 16] = 5;
+        v[200_000] = -1;
+        let bytes = col(&v);
+        let err = check_sorted(&Column::dense(&bytes, Dtype::I64).unwrap()).unwrap_err();
+        assert!(matches!(err, Error::Unsorted { index: 65536, t: 5, prev: 65535, .. }), "{err}");
+        let bytes = col(&(0..300_000).collect::<Vec<i64>>());
+        assert!(check_sorted(&Column::dense(&bytes, Dtype::I64).unwrap()).is_ok());
     }
 
     #[test]

@@ -6,7 +6,7 @@ use crate::params::{to_numpy, RepresentationArgs};
 use crate::threads;
 use megaevent_core::noise::{noise_batch, NoiseParams};
 use megaevent_core::render::FrameMut;
-use megaevent_core::window::{windows, WindowSpec};
+use megaevent_core::window::{self, windows, WindowSpec};
 use megaevent_core::{batch, render, Error, FrameBuf, FrameDtype, Sensor, Window};
 use numpy::npyffi::{self, npy_intp, PY_ARRAY_API};
 use numpy::{Element, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
@@ -64,7 +64,7 @@ pub fn render_frame<'py>(
 
 /// A new array of `shape` that `fill` writes whole, without the GIL. NumPy's memory is not
 /// zeroed first: zeroing a 1280 x 720 frame cost a tenth of a millisecond, all of it wasted.
-fn filled_array<'py, T: Element + Send>(
+pub(crate) fn filled_array<'py, T: Element + Send>(
     py: Python<'py>,
     shape: &[usize],
     fill: impl FnOnce(&mut [T]) -> megaevent_core::Result<()> + Send,
@@ -101,6 +101,26 @@ fn empty_array<'py, T: Element>(py: Python<'py>, shape: &[usize]) -> PyResult<Bo
         );
         Ok(Bound::from_owned_ptr_or_err(py, ptr)?.cast_into_unchecked())
     }
+}
+
+/// The first index whose timestamp goes backwards, or None for a sorted column.
+#[pyfunction]
+pub fn first_unsorted(py: Python<'_>, t: ColumnSpec<'_>) -> PyResult<Option<usize>> {
+    let col = t.column("t").map_err(CoreError)?;
+    match threads::detach(py, || Ok(window::check_sorted(&col))).map_err(CoreError)? {
+        Err(Error::Unsorted { index, .. }) => Ok(Some(index)),
+        Err(e) => Err(CoreError(e).into()),
+        Ok(()) => Ok(None),
+    }
+}
+
+/// `numpy.searchsorted(t, values, side="left")` on a sorted (possibly strided) time column.
+#[pyfunction]
+pub fn search_sorted<'py>(py: Python<'py>, t: ColumnSpec<'py>, values: PyReadonlyArray1<'py, i64>) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    let col = t.column("t").map_err(CoreError)?;
+    let values = values.as_slice()?;
+    let found = threads::detach(py, || Ok(window::search_sorted(&col, values))).map_err(CoreError)?;
+    Ok(PyArray1::from_iter(py, found.into_iter().map(|i| i as i64)))
 }
 
 /// Renders every window given as `(K, 4)` rows of `window_table`, stacked on a new first axis.

@@ -4,6 +4,7 @@
 mod columns;
 mod convert;
 mod error;
+mod evt2;
 mod frames;
 mod i2e;
 mod params;
@@ -18,9 +19,14 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(frames::render_frame, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_table, m)?)?;
     m.add_function(wrap_pyfunction!(frames::noise, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::first_unsorted, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::search_sorted, m)?)?;
     m.add_function(wrap_pyfunction!(i2e::i2e_kernel, m)?)?;
     m.add_function(wrap_pyfunction!(i2e::i2e_events, m)?)?;
     m.add_function(wrap_pyfunction!(i2e::i2e_frames, m)?)?;
+    m.add_class::<evt2::Evt2Index>()?;
+    m.add_function(wrap_pyfunction!(evt2::evt2_index, m)?)?;
+    m.add_function(wrap_pyfunction!(evt2::evt2_read, m)?)?;
     m.add_class::<convert::CancelFlag>()?;
     m.add_class::<convert::ConvertOptions>()?;
     m.add_function(wrap_pyfunction!(convert::convert_batch, m)?)?;
