@@ -92,6 +92,14 @@ def test_range_reads_equal_the_numpy_decoder_filtered_by_time(tmp_path: Path):
         for t0 in rng.integers(int(t[0]) - 100, int(t[-1]) + 100, 25):
             got = src.read(int(t0), int(t0) + width)
             np.testing.assert_array_equal(got, want[(t >= t0) & (t < t0 + width)])
+    # Bounds at and around the TIME_HIGH in effect where each block starts, where the index
+    # decides which blocks to skip, count or decode.
+    at = np.flatnonzero(words >> 28 == 8)
+    highs = [0] + [int(words[at[np.searchsorted(at, b * BLOCK) - 1]]) & 0x0FFFFFFF for b in range(1, 5)]
+    edges = sorted({(h << 6) + d for h in highs for d in (-65, -64, -1, 0, 1, 63, 64, 65)})
+    for i, t0 in enumerate(edges):
+        for t1 in edges[i + 1:]:
+            np.testing.assert_array_equal(src.read(t0, t1), want[(t >= t0) & (t < t1)], err_msg=f"[{t0}, {t1})")
 
 
 def test_an_unsorted_time_high_is_decoded_exactly_then_refused_by_the_recording(tmp_path: Path):
