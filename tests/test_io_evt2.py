@@ -3,6 +3,8 @@ here and to eventcv's reader, for whole files and for range reads that skip inde
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -142,6 +144,34 @@ def test_windows_of_a_file_equal_frames_of_the_decoded_events(tmp_path: Path):
     assert len(got) == len(table) > 10
     for k, (s, e) in enumerate(table):
         np.testing.assert_array_equal(got[k], frames.accumulate(want[(t >= s) & (t < e)], (640, 480)))
+
+
+def test_a_file_cut_while_open_is_an_error_not_a_crash(tmp_path: Path):
+    # Reading mapped pages past a file's new end would kill the process with SIGBUS, so the
+    # check runs in a child process, whose death fails the test.
+    path = write(tmp_path / "cut.raw", sorted_stream(2 * BLOCK))
+    code = f"""
+from pathlib import Path
+from megaevent.io.sources import open_source
+from megaevent.io import TruncatedFileError
+src = open_source(Path({str(path)!r}))
+a, b = src.time_range()
+assert len(src.read(a, b + 1)) == src.n_events
+with open({str(path)!r}, "r+b") as f:
+    f.truncate(4096)
+try:
+    src.read(a, b + 1)
+except TruncatedFileError as exc:
+    print("refused:", exc)
+src.close()
+try:
+    src.read(a, b + 1)
+except ValueError as exc:
+    print("closed:", exc)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "refused:" in done.stdout and "cut to 4096 bytes while open" in done.stdout and "closed:" in done.stdout, done.stdout
 
 
 def test_search_sorted_and_first_unsorted_match_numpy_on_strided_fields():
