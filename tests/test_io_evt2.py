@@ -12,7 +12,7 @@ import pytest
 
 from megaevent import _core, frames
 from megaevent._columns import event_spec
-from megaevent.io import UnsortedEventsError, open_recording, read_events
+from megaevent.io import RecordingError, UnsortedEventsError, open_recording, read_events
 from megaevent.io.evt2 import Evt2Source
 from megaevent.io.headers import read_raw_header
 from megaevent.io.sources import open_source
@@ -30,12 +30,13 @@ def time_high(h):
 
 
 def decode(words: np.ndarray) -> np.ndarray:
-    """The reference: EVT 2.0 words to (x, y, t, p), in NumPy."""
+    """The reference: EVT 2.0 words to (x, y, t, p), in NumPy. Events before the first
+    TIME_HIGH have no time and are dropped, as eventcv drops them."""
     typ = words >> 28
     is_high = typ == 8
     last = np.maximum.accumulate(np.where(is_high, np.arange(len(words)), -1))
     high = np.where(last >= 0, (words[np.maximum(last, 0)] & 0x0FFFFFFF).astype(np.int64), 0)
-    ev = typ <= 1
+    ev = (typ <= 1) & (last >= 0)
     out = np.zeros(int(ev.sum()), [("x", "<u2"), ("y", "<u2"), ("t", "<i8"), ("p", "i1")])
     out["x"], out["y"] = (words[ev] >> 11) & 0x7FF, words[ev] & 0x7FF
     out["t"] = (high[ev] << 6) | ((words[ev] >> 22) & 63)
@@ -45,7 +46,7 @@ def decode(words: np.ndarray) -> np.ndarray:
 
 def stream(n_words: int, seed: int = 0) -> np.ndarray:
     """Words of a stream: events, with triggers, OTHERS and CONTINUED words among them, a
-    TIME_HIGH every 40 words (stepping 1 to 3) and events before the first TIME_HIGH."""
+    TIME_HIGH every 40 words (stepping 1 to 3) and events before the first TIME_HIGH (dropped)."""
     rng = np.random.default_rng(seed)
     words = cd(rng.random(n_words) < 0.5, rng.integers(0, 64, n_words), rng.integers(0, 640, n_words), rng.integers(0, 480, n_words))
     other = rng.choice(n_words, n_words // 50, replace=False)
@@ -79,7 +80,9 @@ def test_a_whole_file_equals_the_numpy_decoder(tmp_path: Path):
     want = decode(words)
     assert src.n_events == len(want) and src.time_range() == (int(want["t"][0]), int(want["t"][-1]))
     np.testing.assert_array_equal(src.read(-(1 << 63), (1 << 63) - 1), want)
-    assert want["t"][0] < (1000 << 6), "the stream starts with events before any TIME_HIGH"
+    assert (words[:3] >> 28 <= 1).all() and len(want) == int((words[3:] >> 28 <= 1).sum()), "3 events before the first TIME_HIGH are dropped"
+    # Bounds past int64 on both sides are an empty read, not an overflow.
+    assert len(src.read(-(1 << 80), -(1 << 70))) == len(src.read(1 << 70, 1 << 80)) == 0
 
 
 def test_range_reads_equal_the_numpy_decoder_filtered_by_time(tmp_path: Path):
@@ -171,7 +174,22 @@ except ValueError as exc:
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert "refused:" in done.stdout and "cut to 4096 bytes while open" in done.stdout and "closed:" in done.stdout, done.stdout
+    assert "refused:" in done.stdout and "cut while open" in done.stdout and "cut.raw" in done.stdout, done.stdout
+    assert "closed: " in done.stdout and "the recording is closed" in done.stdout, done.stdout
+
+
+def test_a_file_rewritten_in_place_while_open_is_an_error_not_wrong_events(tmp_path: Path):
+    # The index counted the old bytes; a read of the new ones must not return short or stale records.
+    words = sorted_stream(3 * BLOCK)
+    path = write(tmp_path / "same.raw", words)
+    fewer = words.copy()
+    fewer[BLOCK:2 * BLOCK][fewer[BLOCK:2 * BLOCK] >> 28 <= 1] = 0xA0000000  # the middle block's events become triggers
+    for rewritten in (fewer, sorted_stream(3 * BLOCK, seed=5)):
+        with open_recording(path) as rec:
+            write(path, rewritten)
+            with pytest.raises(RecordingError, match=r"same.raw: the file changed since it was indexed"):
+                rec.read()
+        write(path, words)
 
 
 def test_search_sorted_and_first_unsorted_match_numpy_on_strided_fields():

@@ -1,15 +1,16 @@
-"""Prophesee RAW EVT 2.0, decoded by the Rust core straight from the memory-mapped file.
+"""Prophesee RAW EVT 2.0, decoded by the Rust core.
 
-One parallel pass indexes the payload (the TIME_HIGH in effect every 64 Ki words); a range
-read then decodes only the blocks that can hold it, in parallel, into
-:data:`megaevent.events.EVENT_DTYPE` records. Through eventcv the same read went by its
-``(N, 4)`` uint64 rows (32 bytes an event), most of a windowed pass over a recording's time.
+Opening reads the payload once in 64 MiB chunks to index it (the TIME_HIGH in effect and the
+event count every 64 Ki words); a range read then reads only the blocks that can hold it and
+decodes them in parallel into :data:`megaevent.events.EVENT_DTYPE` records. Through eventcv the
+same read went by its ``(N, 4)`` uint64 rows (32 bytes an event), most of a windowed pass over a
+recording's time. The file is read, not memory-mapped: a mapped file cut by another process
+kills the reader with SIGBUS when it touches the lost pages, where a short read is an error.
 """
 
 from __future__ import annotations
 
-import mmap
-import os
+import threading
 from pathlib import Path
 from typing import BinaryIO, Optional, Tuple
 
@@ -23,31 +24,56 @@ from .sources import Source
 
 _INT64 = (-(1 << 63), (1 << 63) - 1)
 
+#: Payload bytes read at a time while indexing: whole blocks of 64 Ki 4-byte words.
+INDEX_CHUNK = 256 * 4 * (1 << 16)
+
 
 class Evt2Source(Source):
-    """The source of EVT 2.0 files (see the module docstring). The file stays mapped, not
-    read, until :meth:`close`: the page cache holds what was decoded."""
+    """The source of EVT 2.0 files (see the module docstring). Reads may run from several
+    threads; the file stays open until :meth:`close`."""
 
     format = "evt2"
 
     def __init__(self, path: Path, header: RawHeader) -> None:
         self.path, self.header, self.sensor_size = path, header, header.geometry
         self.size_hint = header.size_hint()
-        self._map: Optional[mmap.mmap] = None
+        self._lock = threading.Lock()  # one reader of the file and of the buffer at a time
         self._file: Optional[BinaryIO] = None
-        self._size = header.header_bytes + header.payload_bytes
-        payload = np.zeros(0, np.uint8)
-        if header.payload_bytes:
-            try:
-                self._file = open(path, "rb")
-                self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
-                payload = np.frombuffer(self._map, np.uint8, header.payload_bytes, header.header_bytes)
-            except (OSError, ValueError) as exc:  # ValueError: the file shrank since its header was read
-                self.close()
-                raise RecordingError(path, f"could not map it for reading: {exc}") from None
-        self._payload = payload
-        self._index = _core.evt2_index(payload)
+        # Kept between reads: a fresh buffer of several MB a read would fault its pages in again.
+        self._buf = np.zeros(0, np.uint8)
+        try:
+            self._file = open(path, "rb", buffering=0)  # type: ignore[assignment]
+        except OSError as exc:
+            raise RecordingError(path, f"could not open it: {exc}") from None
+        self._index = _core.Evt2Index()
+        try:
+            with self._lock:
+                for start in range(0, header.payload_bytes, INDEX_CHUNK):
+                    self._index.extend(self._payload(start, min(INDEX_CHUNK, header.payload_bytes - start)))
+            self._buf = np.zeros(0, np.uint8)  # the index's chunk; reads keep a buffer their own size
+        except BaseException:
+            self.close()
+            raise
         self.n_events: Optional[int] = int(self._index.events)
+
+    def _payload(self, start: int, n: int) -> np.ndarray:
+        """The ``n`` payload bytes from ``start``, read into the kept buffer (under the lock); a
+        file that ends first was cut since it was opened."""
+        if self._file is None:
+            raise ValueError(f"{self.path}: the recording is closed")
+        if len(self._buf) < n:
+            self._buf = np.empty(max(n, min(2 * len(self._buf), INDEX_CHUNK)), np.uint8)
+        view, done = memoryview(self._buf)[:n], 0
+        self._file.seek(self.header.header_bytes + start)
+        while done < n:
+            got = self._file.readinto(view[done:])
+            if not got:
+                end = self.header.header_bytes + start + done
+                raise TruncatedFileError(self.path, f"the file ends at byte {end}, inside the payload it had when opened "
+                                                    f"({self.header.header_bytes + self.header.payload_bytes} bytes): "
+                                                    "it was cut while open; reopen it")
+            done += got
+        return self._buf[:n]
 
     def time_range(self) -> Optional[Tuple[int, int]]:
         if not self.n_events:
@@ -55,27 +81,22 @@ class Evt2Source(Source):
         return int(self._index.first_t), int(self._index.last_t)
 
     def read(self, t0: int, t1: int) -> np.ndarray:
-        if t1 <= t0 or not self.n_events:
-            return np.zeros(0, EVENT_DTYPE)
         # EVT 2.0 times stay below 2^34 µs, so clamping to int64 loses no event.
         lo, hi = max(int(t0), _INT64[0]), min(int(t1), _INT64[1])
-        if self._file is None:
-            raise ValueError(f"{self.path}: the recording is closed")
-        # Touching mapped pages past a file's new end kills the process (SIGBUS): a file cut
-        # while open is refused instead (a file replaced by a rename stays mapped whole).
-        size = os.fstat(self._file.fileno()).st_size
-        if size < self._size:
-            raise TruncatedFileError(self.path, f"the file was cut to {size} bytes while open (it had {self._size}); reopen it")
-        return _core.evt2_read(self._payload, self._index, lo, hi).view(EVENT_DTYPE)
+        if hi <= lo or not self.n_events:
+            return np.zeros(0, EVENT_DTYPE)
+        first, start, stop = self._index.span(lo, hi)
+        with self._lock:
+            chunk = self._payload(start, stop - start)
+            try:
+                records = _core.evt2_read(chunk, self._index, first, lo, hi)
+            except ValueError as exc:  # bytes that no longer match the index: rewritten in place
+                raise RecordingError(self.path, f"{exc}; reopen it") from None
+        return records.view(EVENT_DTYPE)
 
     def close(self) -> None:
-        self._payload = np.zeros(0, np.uint8)
-        if self._map is not None:
-            try:
-                self._map.close()
-            except BufferError:  # a view of the map is still alive somewhere; the GC closes it
-                pass
-            self._map = None
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        with self._lock:
+            if self._file is not None:
+                self._file.close()
+                self._file = None
+            self._buf = np.zeros(0, np.uint8)

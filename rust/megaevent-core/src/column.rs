@@ -73,7 +73,7 @@ impl<'a> Column<'a> {
     /// Checks that every record of the field lies inside `bytes`.
     pub fn new(bytes: &'a [u8], offset: usize, stride: usize, len: usize, dtype: Dtype) -> Result<Self> {
         if len > 0 {
-            let last_end = (len - 1).checked_mul(stride).and_then(|v| v.checked_add(offset + dtype.size()));
+            let last_end = (len - 1).checked_mul(stride).and_then(|v| v.checked_add(offset)).and_then(|v| v.checked_add(dtype.size()));
             if stride < dtype.size() || last_end.is_none_or(|end| end > bytes.len()) {
                 return Err(Error::Length(format!(
                     "a column of {len} {dtype:?} values (offset {offset}, stride {stride}) does not fit in {} bytes",
@@ -387,5 +387,8 @@ pub(crate) mod testing {
         let bytes = [0u8; 10];
         assert!(Column::new(&bytes, 4, 4, 2, Dtype::U32).is_err());
         assert!(Column::new(&bytes, 2, 4, 2, Dtype::U32).is_ok());
+        // An offset near usize::MAX must not wrap round to a small end that fits.
+        assert!(Column::new(&bytes, usize::MAX, 4, 2, Dtype::U32).is_err());
+        assert!(Column::new(&bytes, usize::MAX - 1, 1, 1, Dtype::U32).is_err());
     }
 }

@@ -3,23 +3,44 @@
 use crate::error::CoreError;
 use crate::frames::filled_array;
 use crate::threads;
-use megaevent_core::evt2::{self, Index, RECORD_BYTES};
+use megaevent_core::evt2::{self, Chunk, Index, RECORD_BYTES};
 use numpy::{PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
 
-/// The sparse index of one payload (`evt2_index`), for its range reads.
-#[pyclass(frozen, module = "megaevent._core")]
+/// The sparse index of one payload, extended chunk by chunk as the file is read.
+#[pyclass(module = "megaevent._core")]
+#[derive(Default)]
 pub struct Evt2Index(Index);
 
 #[pymethods]
 impl Evt2Index {
-    /// Whole 4-byte words in the payload.
+    #[new]
+    fn new() -> Self {
+        Self::default()
+    }
+
+    /// Indexes the payload's next bytes (uint8); every chunk but the last holds whole blocks
+    /// of 64 Ki words.
+    fn extend(&mut self, py: Python<'_>, chunk: PyReadonlyArray1<'_, u8>) -> PyResult<()> {
+        let bytes = chunk.as_slice()?;
+        let index = &mut self.0;
+        Ok(threads::detach(py, || index.extend(bytes)).map_err(CoreError)?)
+    }
+
+    /// `(first block, payload byte start, payload byte stop)`: the bytes a read of `[t0, t1)`
+    /// decodes, to pass to `evt2_read`.
+    fn span(&self, t0: i64, t1: i64) -> (usize, usize, usize) {
+        let (first, bytes) = self.0.span(t0, t1);
+        (first, bytes.start, bytes.end)
+    }
+
+    /// Whole 4-byte words indexed.
     #[getter]
     fn words(&self) -> usize {
         self.0.words
     }
 
-    /// CD events in the payload.
+    /// CD events indexed (those after the first TIME_HIGH).
     #[getter]
     fn events(&self) -> u64 {
         self.0.events
@@ -44,24 +65,20 @@ impl Evt2Index {
     }
 }
 
-/// Indexes an EVT 2.0 payload (the bytes after the header, as uint8).
-#[pyfunction]
-pub fn evt2_index(py: Python<'_>, payload: PyReadonlyArray1<'_, u8>) -> PyResult<Evt2Index> {
-    let bytes = payload.as_slice()?;
-    Ok(Evt2Index(threads::detach(py, || Ok(Index::build(bytes))).map_err(CoreError)?))
-}
-
 /// The events with `t0 <= t < t1` in file order, as `13 * N` bytes of
-/// `megaevent.events.EVENT_DTYPE` records (p 1 for ON, 0 for OFF).
+/// `megaevent.events.EVENT_DTYPE` records (p 1 for ON, 0 for OFF). `chunk` holds the payload
+/// bytes of `index.span(t0, t1)`, from block `first_block`.
 #[pyfunction]
 pub fn evt2_read<'py>(
     py: Python<'py>,
-    payload: PyReadonlyArray1<'py, u8>,
-    index: &Evt2Index,
+    chunk: PyReadonlyArray1<'py, u8>,
+    index: PyRef<'py, Evt2Index>,
+    first_block: usize,
     t0: i64,
     t1: i64,
 ) -> PyResult<Bound<'py, PyUntypedArray>> {
-    let bytes = payload.as_slice()?;
-    let plan = threads::detach(py, || evt2::plan(bytes, &index.0, t0, t1)).map_err(CoreError)?;
-    filled_array::<u8>(py, &[plan.len() * RECORD_BYTES], |out| evt2::write(bytes, &index.0, &plan, out))
+    let chunk = Chunk { bytes: chunk.as_slice()?, first_block };
+    let index = &index.0;
+    let plan = threads::detach(py, || evt2::plan(chunk, index, t0, t1)).map_err(CoreError)?;
+    filled_array::<u8>(py, &[plan.len() * RECORD_BYTES], |out| evt2::write(chunk, index, &plan, out))
 }

@@ -25,7 +25,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(i2e::i2e_events, m)?)?;
     m.add_function(wrap_pyfunction!(i2e::i2e_frames, m)?)?;
     m.add_class::<evt2::Evt2Index>()?;
-    m.add_function(wrap_pyfunction!(evt2::evt2_index, m)?)?;
     m.add_function(wrap_pyfunction!(evt2::evt2_read, m)?)?;
     m.add_class::<convert::CancelFlag>()?;
     m.add_class::<convert::ConvertOptions>()?;
