@@ -7,7 +7,7 @@ that the renderer does not need (eventcv hands over ``(N, 4)`` uint64 rows, whic
 not converted). ``megaevent.io.EventRecording`` adds validation, hot-pixel filtering and windows.
 
 Which formats are lazy (read window by window, memory bounded by the window, not the file):
-Prophesee RAW EVT 2.0 (decoded by the Rust core from the mapped file, :mod:`megaevent.io.evt2`),
+Prophesee RAW EVT 2.0 (indexed and decoded by the Rust core, :mod:`megaevent.io.evt2`),
 EVT 3.0 (eventcv's sparse byte/time index), HDF5 (binary search on the
 timestamps on disk) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
 whole when they are opened; AEDAT 2.0 is decoded here, whole, with NumPy.
