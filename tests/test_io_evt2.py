@@ -192,6 +192,52 @@ def test_a_file_rewritten_in_place_while_open_is_an_error_not_wrong_events(tmp_p
         write(path, words)
 
 
+def _read_block_ranges(args):
+    path, k, t0, reads = args
+    src = _FORKED[path]  # the parent's open source, inherited by the fork
+    bad = 0
+    for _ in range(reads):
+        ev = src.read(t0, t0 + 64)
+        bad += not (len(ev) == 63 and bool((ev["x"] == k).all()))
+    return bad
+
+
+_FORKED: dict = {}  # path -> source opened before the pool forks
+
+
+def test_processes_forked_after_opening_read_correctly_at_once(tmp_path: Path):
+    # Block k holds only x == k; parent and forked workers read at the same time through the
+    # one descriptor they share, whose position a seek-then-read would race for.
+    multiprocessing = pytest.importorskip("multiprocessing")
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork on this platform")
+    n = 3 * BLOCK
+    words = np.array([cd(True, 0, i // BLOCK, 1) for i in range(0, n, BLOCK)], np.uint32).repeat(BLOCK)
+    words[::64] = time_high(np.arange(1, n // 64 + 1))
+    path = write(tmp_path / "blocks.raw", words)
+    src = open_source(path)
+    _FORKED[str(path)] = src
+    starts = [int((k * BLOCK // 64 + 10) << 6) for k in range(3)]
+    with multiprocessing.get_context("fork").Pool(3) as pool:
+        pending = pool.map_async(_read_block_ranges, [(str(path), k, starts[k], 400) for k in range(3)])
+        mine = _read_block_ranges((str(path), 1, starts[1], 400))
+        assert pending.get(timeout=120) == [0, 0, 0] and mine == 0
+    src.close()
+
+
+def test_a_read_of_part_of_a_rewritten_block_is_an_error(tmp_path: Path):
+    words = sorted_stream(3 * BLOCK)
+    path = write(tmp_path / "part.raw", words)
+    with open_recording(path) as rec:
+        t = rec.read()["t"]
+        mid = int(t[len(t) // 2])
+        zeroed = words.copy()
+        zeroed[BLOCK:2 * BLOCK] = 0  # CD_OFF events at t_low 0, x = y = 0, under the old TIME_HIGHs
+        write(path, zeroed)
+        with pytest.raises(RecordingError, match="part.raw: the file changed since it was indexed"):
+            rec.read(mid, mid + 64)
+
+
 def test_search_sorted_and_first_unsorted_match_numpy_on_strided_fields():
     rng = np.random.default_rng(2)
     for dtype in ["<i8", "<u8", "<u4", "<i4"]:

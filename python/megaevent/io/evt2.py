@@ -10,6 +10,7 @@ kills the reader with SIGBUS when it touches the lost pages, where a short read 
 
 from __future__ import annotations
 
+import os
 import threading
 from pathlib import Path
 from typing import BinaryIO, Optional, Tuple
@@ -23,6 +24,7 @@ from .headers import RawHeader
 from .sources import Source
 
 _INT64 = (-(1 << 63), (1 << 63) - 1)
+_PREADV = hasattr(os, "preadv")
 
 #: Payload bytes read at a time while indexing: whole blocks of 64 Ki 4-byte words.
 INDEX_CHUNK = 256 * 4 * (1 << 16)
@@ -64,9 +66,15 @@ class Evt2Source(Source):
         if len(self._buf) < n:
             self._buf = np.empty(max(n, min(2 * len(self._buf), INDEX_CHUNK)), np.uint8)
         view, done = memoryview(self._buf)[:n], 0
-        self._file.seek(self.header.header_bytes + start)
+        at = self.header.header_bytes + start
         while done < n:
-            got = self._file.readinto(view[done:])
+            # At an explicit offset: a process forked after opening shares the descriptor's
+            # position, which a seek then a read would race for (Windows has no preadv, nor fork).
+            if _PREADV:
+                got = os.preadv(self._file.fileno(), [view[done:]], at + done)
+            else:
+                self._file.seek(at + done)
+                got = self._file.readinto(view[done:])
             if not got:
                 end = self.header.header_bytes + start + done
                 raise TruncatedFileError(self.path, f"the file ends at byte {end}, inside the payload it had when opened "

@@ -210,12 +210,15 @@ fn partition(n: usize, pred: impl Fn(usize) -> bool) -> usize {
 }
 
 /// Calls `f(t, word)` for each event of block `b` of `chunk` in `[t0, t1)`, in file order.
+/// Gives the block's events (in any range) and the TIME_HIGH in effect at its end, which
+/// [`unchanged`] compares with the index.
 #[inline(always)]
-fn for_each_event(chunk: Chunk, index: &Index, b: usize, t0: i64, t1: i64, mut f: impl FnMut(i64, u32)) {
-    let mut high = index.block_high[b];
+fn for_each_event(chunk: Chunk, index: &Index, b: usize, t0: i64, t1: i64, mut f: impl FnMut(i64, u32)) -> (u32, u32) {
+    let (mut high, mut events) = (index.block_high[b], 0u32);
     for w in chunk.block(b) {
         match w >> 28 {
             0 | 1 if high != NO_HIGH => {
+                events += 1;
                 let t = event_time(high, w);
                 if t >= t0 && t < t1 {
                     f(t, w);
@@ -225,6 +228,19 @@ fn for_each_event(chunk: Chunk, index: &Index, b: usize, t0: i64, t1: i64, mut f
             _ => {}
         }
     }
+    (events, high)
+}
+
+/// Whether block `b`, decoded to `(events, end TIME_HIGH)`, still holds what the index saw.
+fn unchanged(index: &Index, b: usize, (events, high): (u32, u32)) -> Result<()> {
+    if events == index.block_events[b] && high == index.block_high[b + 1] {
+        return Ok(());
+    }
+    Err(changed(format!(
+        "block {b} now holds {events} events and ends at TIME_HIGH {high}, where it held {} ending at {}",
+        index.block_events[b],
+        index.block_high[b + 1]
+    )))
 }
 
 /// A range read planned by [`plan`]: the blocks it decodes and where each block's events go.
@@ -271,13 +287,13 @@ pub fn plan(chunk: Chunk, index: &Index, t0: i64, t1: i64) -> Result<Plan> {
         .into_par_iter()
         .map(|b| {
             if index.inside(b, t0, t1) {
-                return index.block_events[b] as usize;
+                return Ok(index.block_events[b] as usize);
             }
             let mut n = 0;
-            for_each_event(chunk, index, b, t0, t1, |_, _| n += 1);
-            n
+            unchanged(index, b, for_each_event(chunk, index, b, t0, t1, |_, _| n += 1))?;
+            Ok(n)
         })
-        .collect();
+        .collect::<Result<_>>()?;
     let mut offsets = Vec::with_capacity(counts.len() + 1);
     let mut total = 0usize;
     offsets.push(0);
@@ -306,7 +322,7 @@ pub fn write(chunk: Chunk, index: &Index, plan: &Plan, out: &mut [u8]) -> Result
     parts.into_par_iter().enumerate().try_for_each(|(k, part)| {
         let b = plan.first_block + k;
         let mut at = 0;
-        for_each_event(chunk, index, b, plan.t0, plan.t1, |t, w| {
+        let seen = for_each_event(chunk, index, b, plan.t0, plan.t1, |t, w| {
             // The record in one 16-byte store where room allows; its 3 spare bytes are
             // overwritten by the next record's.
             let (x, y, p) = ((w >> 11) & 0x7FF, w & 0x7FF, w >> 28);
@@ -319,7 +335,7 @@ pub fn write(chunk: Chunk, index: &Index, plan: &Plan, out: &mut [u8]) -> Result
             at += RECORD_BYTES;
         });
         match at == part.len() {
-            true => Ok(()),
+            true => unchanged(index, b, seen),
             false => Err(changed(format!(
                 "block {b} holds {} events of the range, its count said {}",
                 at / RECORD_BYTES,
@@ -464,5 +480,13 @@ mod tests {
             let err = write(Chunk { bytes: &edited[span.clone()], first_block }, &index, &p, &mut out).unwrap_err();
             assert!(err.to_string().contains("block 0 holds"), "{err}");
         }
+        // A read that covers a block in part decodes it whole, so a rewrite shows there too.
+        let (t0, t1) = ((index.block_high[1] as i64) << 6, ((index.block_high[1] as i64) << 6) + 64);
+        let (first_block, span) = index.span(t0, t1);
+        let mut edited = words.clone();
+        edited[first_block * BLOCK_WORDS + 41] = 0xA000_0000;
+        let edited = bytes(&edited);
+        let err = plan(Chunk { bytes: &edited[span], first_block }, &index, t0, t1).unwrap_err();
+        assert!(err.to_string().contains("changed since it was indexed"), "{err}");
     }
 }
