@@ -21,9 +21,8 @@ from .. import _core
 from ..events import EVENT_DTYPE
 from .errors import RecordingError, TruncatedFileError
 from .headers import RawHeader
-from .sources import Source
+from .sources import _END, _START, Source
 
-_INT64 = (-(1 << 63), (1 << 63) - 1)
 _PREADV = hasattr(os, "preadv")
 
 #: Payload bytes read at a time while indexing: whole blocks of 64 Ki 4-byte words.
@@ -90,7 +89,7 @@ class Evt2Source(Source):
 
     def read(self, t0: int, t1: int) -> np.ndarray:
         # EVT 2.0 times stay below 2^34 µs, so clamping to int64 loses no event.
-        lo, hi = max(int(t0), _INT64[0]), min(int(t1), _INT64[1])
+        lo, hi = max(int(t0), _START), min(int(t1), _END)
         if hi <= lo or not self.n_events:
             return np.zeros(0, EVENT_DTYPE)
         first, start, stop = self._index.span(lo, hi)
