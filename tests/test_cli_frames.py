@@ -96,8 +96,10 @@ def test_dataset_folder_with_splits_that_make_no_pair_still_exports_them(tmp_pat
 
 
 def test_file_without_sensor_size_fails_with_the_reason(tmp_path: Path, events_dir: Path, capsys):
-    code = main(["frames", str(events_dir / "prophesee_evt3/expelliarmus_evt3_sample.raw"), str(tmp_path / "o"), "--no-progress"])
-    assert code == 1 and "states no sensor size" in capsys.readouterr().err
+    code = main(["frames", str(events_dir / "prophesee_dat/tonic_sample_ncars.dat"), str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1 and "states no sensor size; pass --sensor-size W H" in err and "sensor_size=" not in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_dataset_with_a_missing_file_fails_naming_it(tmp_path: Path, capsys):

@@ -81,8 +81,7 @@ def test_sample_reads_with_asserted_count_sensor_size_and_first_event(events_dir
         assert digests(ev) == FAERY[name]
 
 
-@pytest.mark.parametrize("name", ["prophesee_evt3/expelliarmus_evt3_sample.raw", "prophesee_evt2/sparklers_evt2.raw",
-                                  "prophesee_dat/ncars_obj_004397_td.dat"])
+@pytest.mark.parametrize("name", ["prophesee_dat/ncars_obj_004397_td.dat", "prophesee_dat/tonic_sample_ncars.dat"])
 def test_file_without_stated_geometry_needs_sensor_size_and_names_no_guess(events_dir: Path, name):
     with pytest.raises(SensorSizeError, match="states no sensor size") as err:
         read_events(events_dir / name)

@@ -283,11 +283,11 @@ def test_released_megaevent_checkpoint_rebuilds_from_its_own_config(tmp_path, x)
         close(model(x), ref_megaloc(bb, sal, pj, x))
 
 
-def test_release_without_projection_is_refused_with_the_reason(tmp_path):
-    ckpt, _ = release_checkpoint(salad_proj=False)
-    torch.save(ckpt, tmp_path / "salad_only.pt")
-    with pytest.raises(ValueError, match="salad_proj=False; this network is SALAD followed by the projection"):
-        MegaEvent.from_checkpoint(tmp_path / "salad_only.pt")
+def test_release_with_another_aggregator_is_refused_with_the_reason(tmp_path):
+    ckpt, _ = release_checkpoint(aggregator="gem")
+    torch.save(ckpt, tmp_path / "gem.pt")
+    with pytest.raises(ValueError, match="aggregator='gem'; this network's aggregator is SALAD"):
+        MegaEvent.from_checkpoint(tmp_path / "gem.pt")
 
 
 def test_save_writes_safetensors_and_config_that_reload_unaided(tmp_path, x):

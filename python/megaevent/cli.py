@@ -12,13 +12,24 @@ from typing import List, Optional
 COMMANDS = {
     "convert": "megaevent.commands.convert",
     "demo": "megaevent.commands.demo",
+    "eval": "megaevent.commands.eval",
+    "export": "megaevent.commands.export",
     "frames": "megaevent.commands.frames",
+    "latency": "megaevent.commands.latency",
+    "train": "megaevent.commands.train",
 }
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="megaevent", description="Event-camera visual place recognition (MegaEvent).")
+    parser.add_argument("--version", action="version", version=f"megaevent {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = argv[0] if argv and argv[0] in COMMANDS else None
     for name, module in COMMANDS.items():
@@ -27,7 +38,14 @@ def main(argv: Optional[List[str]] = None) -> int:
             mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.HELP))
         else:
             sub.add_parser(name, help="")
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    # argparse matches positionals in one run, so `eval DATA --dataset X OUT` leaves OUT over;
+    # a command that declares TAIL_POSITIONALS takes such leftovers into that list.
+    tail = getattr(importlib.import_module(COMMANDS[args.command]), "TAIL_POSITIONALS", None) if args.command else None
+    if extra and tail and not any(e.startswith("-") for e in extra):
+        getattr(args, tail).extend(extra)
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if args.command is None:
         parser.print_help()
         return 2

@@ -156,6 +156,11 @@ class Job:
         return f"Job({self.source!r}, {self.output!r}, {self.index})"
 
 
+def _duration(seconds: float) -> str:
+    """``12.3 s``, or ``45.6 ms`` below a second (where ``0.0 s`` would say nothing)."""
+    return f"{seconds:.1f} s" if seconds >= 1 else f"{seconds * 1e3:.3g} ms"
+
+
 @dataclass
 class Summary:
     """What a run did. ``failed`` counts images that could not be converted (see the manifest)."""
@@ -190,11 +195,9 @@ class Summary:
     def describe(self) -> str:
         lines = [
             f"{self.converted:,} converted, {self.skipped:,} already done, {self.failed:,} failed "
-            f"of {self.planned:,} images in {self.seconds:.1f} s ({self.images_per_second:,.0f} images/s)"
+            f"of {self.planned:,} images in {_duration(self.seconds)} ({self.images_per_second:,.0f} images/s)"
             + (f", {self.events:,} events" if self.events else "")
         ]
-        if self.planned == 0:
-            lines.append("no JPEG or PNG images found")
         if self.interrupted and self.overwriting:
             lines.append(
                 f"interrupted: {self.stale:,} outputs still have the previous settings; rerun the same command "
@@ -727,13 +730,15 @@ def convert(
     manifest_p = Path(manifest) if manifest is not None else dst_p / ("manifest.jsonl" if n == 1 else f"manifest-{k}-of-{n}.jsonl")
     if manifest_p.is_dir():
         raise ConvertError(f"{manifest_p}: the manifest is a folder; give a file name")
-    ow_id = _check_settings(dst_p, settings, overwrite)
-    options["overwrite"] = ow_id is not None  # an overwrite (begun now or earlier) replaces outputs
-
     start = time.perf_counter()
     problems: List[Tuple[str, str]] = []
     notes: List[str] = []
     sources = find_images(src_p, exclude=dst_p, problems=problems, notes=notes)
+    if not sources and not problems:
+        raise ConvertError(f"{src_p}: no JPEG or PNG images in it or below it (hidden files skipped)")
+    ow_id = _check_settings(dst_p, settings, overwrite)
+    options["overwrite"] = ow_id is not None  # an overwrite (begun now or earlier) replaces outputs
+
     jobs, clashes = plan_jobs(sources, settings.suffix, (k, n))
     clashes += [(rel, Path(rel).with_suffix(settings.suffix).as_posix(), why) for rel, why in problems[k::n]]
     existing, temps = scan_outputs(dst_p)

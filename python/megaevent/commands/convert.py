@@ -5,9 +5,9 @@
     megaevent convert sfxl/ out/ --format npz --variant saccade --saccade-ms 30 --steps 24 --radius 2 --C 0.15
     megaevent convert sfxl/ out/ --shard $SLURM_ARRAY_TASK_ID/64   # one of 64 job-array tasks
 
-Exit status: 0 all converted, 1 some images failed (see the manifest), 2 bad arguments, a
-destination converted with other settings, or a folder, manifest or cluster that cannot be used,
-130 interrupted (rerun to finish).
+Exit status: 0 all converted; 1 some images failed (see the manifest); 2 bad arguments or paths
+(a SRC that is no folder or holds no images, a destination converted with other settings, a
+manifest or cluster that cannot be used); 130 interrupted (rerun to finish).
 """
 
 from __future__ import annotations
@@ -47,12 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     out.add_argument("--format", "-f", default="png", choices=["png", "npz"], help="PNG event frames or npz event streams (x, y, t, p, resolution) (default: %(default)s)")
     out.add_argument("--representation", "-r", default="accumulate", choices=["accumulate", "countmask"], help="frame of PNG output (default: %(default)s)")
     out.add_argument("--percentile", type=float, default=99.0, help="normalisation percentile of the frame (default: %(default)s)")
-    out.add_argument("--png-compression", default="fast", choices=["fast", "default", "best"], help="(default: %(default)s)")
+    out.add_argument("--png-compression", default="fast", choices=["fast", "default", "best"], help="PNG output: zlib effort, fast (larger files) to best (smallest, slowest) (default: %(default)s)")
     out.add_argument("--compress", action="store_true", help="npz: deflate the arrays (np.savez_compressed)")
     geo = p.add_argument_group("size")
     size = geo.add_mutually_exclusive_group()
     size.add_argument("--size", type=_size, default=(224, 224), metavar="N|WxH", help="exact output size, or 'original' (default: 224)")
-    size.add_argument("--short-side", type=int, default=None, metavar="N", help="resize the short side to N, keeping the aspect ratio")
+    size.add_argument("--short-side", type=int, default=None, metavar="N", help="resize the short side to N, keeping the aspect ratio (default: --size)")
     geo.add_argument("--crop", default="none", choices=["none", "center"], help="center: keep the aspect ratio and crop the centre to the output size (default: stretch)")
     geo.add_argument("--filter", default="bicubic", choices=["nearest", "box", "bilinear", "hamming", "bicubic", "lanczos"], help="resize filter, as in Pillow (default: %(default)s)")
     geo.add_argument("--draft", action="store_true", help="decode JPEGs at 1/2, 1/4 or 1/8 scale before resizing when the output is that much smaller (faster; pixels differ slightly from a full decode)")
@@ -71,8 +71,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--overwrite", action="store_true", help="reconvert existing outputs (default: skip them)")
     run.add_argument("--fsync", action="store_true", help="flush every output to disk before it appears (survives power loss; slower)")
     run.add_argument("--manifest", default=None, metavar="PATH", help="manifest file (default: DST/manifest.jsonl, or DST/manifest-K-of-N.jsonl for a shard)")
-    run.add_argument("--no-progress", action="store_true", help="no progress bar")
-    run.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS", help="run on a Ray cluster (shared file system; needs megaevent[ray]); ADDRESS defaults to 'auto'")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on a terminal only)")
+    run.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS", help="run on a Ray cluster (shared file system; needs megaevent[ray]); ADDRESS defaults to 'auto' (default: run here)")
     run.add_argument("--ray-cpus-per-task", type=int, default=1, metavar="N", help="CPUs (threads) per Ray task (default: %(default)s)")
 
 

@@ -1,21 +1,10 @@
 """``megaevent frames``: export the windows of a recording or a dataset as PNG or ``.npz`` frames.
 
-    megaevent frames drive.raw out/ --sensor-size 1280 720 --gps drive_gps.csv
+    megaevent frames drive.raw out/ --gps drive_gps.csv
     megaevent frames ~/data/brisbane out/ --dataset brisbane --representation accumulate
 
-Writes ``OUT/<set>/<frame>.png`` (or ``.npz``) and ``OUT/<set>/frames.csv`` with the columns
-``frame, recording, t_start, t_end, events, easting, northing`` (µs in the recording's clock;
-UTM metres at the window time of ``--convention``, empty where no GPS covers the window), plus
-``OUT/manifest.json`` (representation, window, convention, UTM zone, sets and pairs).
-PNG shows uint8 RGB frames (accumulate, countmask) as they are; other representations are
-written as a preview, their channels side by side in grey (``--format npz`` keeps the values).
-
-Each frame file appears atomically; ``manifest.json`` is written last, so an OUT with a manifest
-holds a complete export. An OUT that already holds an export (a ``manifest.json``, or a set folder
-with ``frames.csv`` or the ``frames.csv.part`` of an interrupted run) is refused unless
-``--overwrite`` is given; ``--overwrite`` first deletes that export (the frame files its
-``frames.csv``/``frames.csv.part`` list, those files and the manifest) and leaves every other
-file in OUT alone.
+What it writes, the input formats, the PNG layout of each representation and the exit status
+are in its ``--help`` (:func:`_epilog`).
 """
 
 from __future__ import annotations
@@ -24,6 +13,7 @@ import argparse
 import csv
 import io
 import json
+import logging
 import os
 import sys
 from pathlib import Path
@@ -33,13 +23,49 @@ import numpy as np
 
 NAME = "frames"
 HELP = "export 50 ms event frames (PNG or .npz) with positions from a recording or a dataset folder"
-EPILOG = ("Writes OUT/<set>/<frame>.png (or .npz), OUT/<set>/frames.csv and, last, OUT/manifest.json: an OUT with a "
-          "manifest holds a complete export. An OUT that already holds an export (manifest.json, or a set folder with "
-          "frames.csv or an interrupted run's frames.csv.part) is refused unless --overwrite is given; --overwrite "
-          "first deletes that export (the frame files its frames.csv/frames.csv.part list, those CSVs and the "
-          "manifest) and never touches other files in OUT.")
 CSV_NAME, PART_NAME, MANIFEST_NAME = "frames.csv", "frames.csv.part", "manifest.json"
 FRAME_EXTS = ("png", "npz")
+#: What each channel of a multi-channel representation holds, left to right in its PNG preview.
+CHANNELS = {"histogram": "ON | OFF counts, 0 black, the --percentile of the non-zero counts white",
+            "timesurface": "10 time surfaces, OFF first, 0 black, 1 white",
+            "voxel": "the --bins time bins, 0 mid-grey, + brighter, - darker",
+            "exp_timesurface": "ON | OFF, 0 black, 1 white"}
+EXIT_STATUS = ("Exit status: 0 the export is complete; 1 the input could not be exported (a file that cannot be read "
+               "or needs --sensor-size or --time-unit, a wrong sensor size, a failed write); 2 bad arguments or paths (a "
+               "missing input, an OUT that is no folder or holds an export, an unknown set, an input that gives no window "
+               "with these options); 130 interrupted.")
+
+
+def _formats() -> str:
+    from ..io.sources import FORMATS
+
+    rows = [f"  {' '.join(exts):<15} {name}; size: {size}; time: {unit}" for name, exts, size, unit in FORMATS]
+    return "Input formats (given: --sensor-size W H, --time-unit U):\n" + "\n".join(rows)
+
+
+def _epilog() -> str:
+    import textwrap
+
+    def para(text: str) -> str:
+        return textwrap.fill(text, 100)
+
+    return "\n\n".join([
+        para("Writes OUT/<set>/<frame>.png (or .npz), OUT/<set>/frames.csv (frame, recording, t_start, t_end in µs, "
+             "events, easting, northing: UTM metres at the --convention time, empty where no GPS covers the window) "
+             "and, last, OUT/manifest.json: an OUT with a manifest holds a complete export. An OUT that already holds "
+             "an export (manifest.json, or a set folder with frames.csv or an interrupted run's frames.csv.part) is "
+             "refused unless --overwrite is given; --overwrite first deletes that export (the frame files its "
+             "frames.csv/frames.csv.part list, those CSVs and the manifest) and never touches other files in OUT. A run "
+             "that fails before writing a frame leaves nothing behind."),
+        para("Windows are [t_start, t_end), from the first event; a trailing window that would run past the last event "
+             "is dropped unless --keep-partial, and manifest.json counts the events after the last window of each set "
+             "(events_after_last_window)."),
+        para("PNG shows accumulate and countmask frames as they are. The other representations are written as a grey "
+             "preview, their channels side by side: " + "; ".join(f"{k}: {v}" for k, v in CHANNELS.items())
+             + ". --format npz keeps their values."),
+        _formats(),
+        para(EXIT_STATUS),
+    ])
 
 
 def _positive_int(text: str) -> int:
@@ -53,43 +79,63 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..datasets import ADAPTERS
     from ..frames import REPRESENTATIONS
 
-    p.epilog = EPILOG
-    p.add_argument("input", metavar="RECORDING_OR_DATASET", help="an event file, or a dataset folder")
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = _epilog()
+    p.add_argument("input", metavar="RECORDING_OR_DATASET", help="an event file (see Input formats), or a dataset folder")
     p.add_argument("out", metavar="OUT", help="output folder")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an export already in OUT: delete the frame files its frames.csv lists, its CSVs and manifest first")
-    p.add_argument("--representation", "-r", default="accumulate", choices=REPRESENTATIONS)
-    p.add_argument("--format", "-f", default="png", choices=["png", "npz"], help="frame file format (default: %(default)s)")
-    p.add_argument("--window-ms", type=float, default=50.0, help="window length (default: %(default)s)")
-    p.add_argument("--stride-ms", type=float, default=None, help="window step (default: the window length)")
-    p.add_argument("--keep-partial", action="store_true", help="keep the trailing partial window of a recording")
-    p.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"), help="needed where the file states none")
-    p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="timestamp unit of HDF5 event files (overrides the file)")
+    p.add_argument("--representation", "-r", default="accumulate", choices=REPRESENTATIONS, help="frame representation (default: %(default)s)")
+    p.add_argument("--format", "-f", default="png", choices=list(FRAME_EXTS), help="frame file format (default: %(default)s)")
+    p.add_argument("--window-ms", type=_positive_float, default=50.0, help="window length in ms (default: %(default)s)")
+    p.add_argument("--stride-ms", type=_positive_float, default=None, help="window step in ms (default: the window length)")
+    p.add_argument("--keep-partial", action="store_true", help="also export the trailing window that runs past the last event")
+    p.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
+                   help="sensor width and height, for a file that states none (default: the file's)")
+    p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"],
+                   help="timestamp unit: required for text/CSV events, overrides an HDF5 file's (default: the file's)")
     p.add_argument("--hot-pixels", action="store_true", help="drop hot pixels (global mask over each recording)")
-    p.add_argument("--hot-pixel-std", type=float, default=3.0)
-    p.add_argument("--dataset", default=None, help="dataset adapter for a folder: auto, brisbane, nsavp, nyc, springfield, generic")
+    p.add_argument("--hot-pixel-std", type=float, default=3.0,
+                   help="with --hot-pixels: drop pixels above mean + this many std of the event counts (default: %(default)s)")
+    p.add_argument("--dataset", default=None, choices=["auto", *ADAPTERS],
+                   help="dataset adapter for a folder (default: auto, chosen by the files present)")
     p.add_argument("--sets", default=None, help="comma-separated window sets to export (default: all)")
-    p.add_argument("--gps", default=None, help="GPS file for a single recording (.nmea, .csv, .npy, NSAVP .h5)")
+    p.add_argument("--gps", default=None, help="GPS file for a single recording: .nmea, .csv, .npy, NSAVP .h5 (default: none)")
     p.add_argument("--gps-time", default="t", help="CSV time column (default: %(default)s)")
     p.add_argument("--gps-time-unit", default="s", help="CSV time unit: s, ms, us, ns or datetime (default: %(default)s)")
-    p.add_argument("--gps-lat", default="lat")
-    p.add_argument("--gps-lon", default="lon")
-    p.add_argument("--clock-offset-s", type=float, default=0.0, help="GPS time = recording time + this offset (seconds)")
-    p.add_argument("--convention", default="centre", choices=["start", "centre", "end"], help="window time of a position")
-    p.add_argument("--limit", type=_positive_int, default=None, help="export at most this many frames per set (>= 1)")
+    p.add_argument("--gps-lat", default="lat", help="CSV latitude column (default: %(default)s)")
+    p.add_argument("--gps-lon", default="lon", help="CSV longitude column (default: %(default)s)")
+    p.add_argument("--clock-offset-s", type=float, default=0.0, help="GPS time = recording time + this offset in s (default: %(default)s)")
+    p.add_argument("--convention", default="centre", choices=["start", "centre", "end"],
+                   help="the time of a window its position is taken at (default: %(default)s)")
+    p.add_argument("--limit", type=_positive_int, default=None, help="export at most this many frames per set, >= 1 (default: all)")
     p.add_argument("--batch-size", type=_positive_int, default=None, help="windows rendered per kernel call, >= 1 (default: by frame size)")
-    p.add_argument("--percentile", type=float, default=99.0)
+    p.add_argument("--percentile", type=float, default=99.0,
+                   help="accumulate, countmask and the histogram preview: the count percentile that saturates (default: %(default)s)")
     p.add_argument("--bins", type=_positive_int, default=5, help="voxel time bins, >= 1 (default: %(default)s)")
-    p.add_argument("--max-window-ms", type=float, default=30.0)
-    p.add_argument("--tau-us", type=float, default=5_000.0)
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--max-window-ms", type=float, default=30.0, help="timesurface: the longest of its windows in ms (default: %(default)s)")
+    p.add_argument("--tau-us", type=float, default=5_000.0, help="exp_timesurface: decay time in µs (default: %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on a terminal only)")
 
 
-def preview(frame: np.ndarray, representation: str) -> np.ndarray:
-    """A uint8 image of any frame: RGB frames as they are, channels side by side otherwise."""
+def preview(frame: np.ndarray, representation: str, percentile: float = 99.0) -> np.ndarray:
+    """A uint8 image of any frame: RGB frames as they are, channels side by side otherwise
+    (scaled as :data:`CHANNELS` says)."""
     if frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3:
         return frame
     chans = frame.astype(np.float64)
@@ -97,7 +143,8 @@ def preview(frame: np.ndarray, representation: str) -> np.ndarray:
         scale = float(np.abs(chans).max()) or 1.0
         img = 127.5 + 127.5 * chans / scale
     elif representation == "histogram":
-        img = 255.0 * chans / (float(chans.max()) or 1.0)
+        active = chans[chans > 0]
+        img = 255.0 * chans / (float(np.percentile(active, percentile)) if len(active) else 1.0)
     else:
         img = 255.0 * np.clip(chans, 0, 1)
     return np.ascontiguousarray(np.concatenate(list(img), axis=1).clip(0, 255).astype(np.uint8))
@@ -182,13 +229,22 @@ def _remove_previous_export(out: Path) -> int:
     return removed
 
 
+class _BadArgument(Exception):
+    """An option that does not fit the input (exit status 2)."""
+
+
 def _single(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """A one-recording window set, positioned from ``--gps`` where given."""
+    """A one-recording window set, positioned from ``--gps`` where given; and the recording's
+    ``(first, last)`` timestamps (None without events)."""
     from ..datasets.base import RecordingRef, assemble, tile
     from ..gps import Clock, read_track
     from ..io import EventRecording
+    from ..io.sources import TIME_UNIT_SUFFIXES
 
     path = Path(args.input)
+    if args.time_unit and path.suffix.lower() not in TIME_UNIT_SUFFIXES:
+        raise _BadArgument(f"--time-unit applies to text and HDF5 files ({', '.join(TIME_UNIT_SUFFIXES)}); {path.suffix or 'this'} "
+                           "files give their times in µs")
     opts = {"time_unit": args.time_unit} if args.time_unit else {}
     with EventRecording(path, args.sensor_size, **opts) as rec:
         rng, size = rec.time_range(), rec.sensor_size
@@ -208,7 +264,54 @@ def _single(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         pos = geotag(np.stack([part[1], part[2]], 1), track, Clock(offset_us=args.clock_offset_s * 1e6), args.convention, outside="nan")
         part[3], part[4] = pos[:, 0], pos[:, 1]
     ws = assemble(path.stem, [ref], [tuple(part)], None if track is None else track.zone, args.convention)
-    return {ws.name: ws}, [], size
+    return {ws.name: ws}, [], size, rng
+
+
+def _no_window(src: Path, args: argparse.Namespace, rng: Optional[Tuple[int, int]], single: bool) -> str:
+    """Why an input gives no window, and what to pass instead."""
+    if not single:
+        return (f"{src}: the chosen sets hold no window (every recording is shorter than one {args.window_ms:g} ms window, "
+                "or no GPS covers it); pass a shorter --window-ms")
+    if rng is None:
+        return f"{src}: the recording holds no events, so no window"
+    span_ms = (rng[1] - rng[0] + 1) / 1000
+    return (f"{src}: the recording spans {span_ms:.3g} ms (first to last event), less than one {args.window_ms:g} ms window; "
+            f"pass --keep-partial to export that partial window, or a --window-ms of at most {span_ms:.3g}")
+
+
+def _events_after(ws, rows: np.ndarray) -> int:  # type: ignore[no-untyped-def]
+    """Events (before hot-pixel filtering) of the set's recordings at or after the end of each
+    one's last window among ``rows``: all of a recording without one. Read span by span."""
+    from ..io.sources import _END
+
+    total = 0
+    for r, ref in enumerate(ws.recordings):
+        mine = rows[ws.recording[rows] == r]
+        with ref.open() as rec:
+            rng = rec.time_range()
+            if rng is None:
+                continue
+            first, last = rng
+            t = first if not len(mine) else max(first, int(ws.t_end[mine].max()))
+            step = max(1, int((last - first + 1) * 4_000_000 / max(1, rec.n_events or 1)))  # ~4 M events a read
+            while t <= last:
+                total += len(rec.source.read(t, min(t + step, _END)))
+                t += step
+    return total
+
+
+def _cli_words(message: str) -> str:
+    """A library message with its remedies named as this command's options."""
+    from ..io.errors import PASS_SENSOR_SIZE, PASS_TIME_UNIT
+
+    return message.replace(PASS_SENSOR_SIZE, "pass --sensor-size W H").replace(PASS_TIME_UNIT, "pass --time-unit s, ms, us or ns")
+
+
+class _Notes(logging.Handler):
+    """The library's warnings (a sensor size assumed from a RAW plugin), as notes of this command on stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"megaevent frames: note: {_cli_words(record.getMessage())}", file=sys.stderr)
 
 
 def _out_error(out: Path, exc: OSError) -> int:
@@ -218,19 +321,36 @@ def _out_error(out: Path, exc: OSError) -> int:
     return 2
 
 
+def _error(message: str, code: int) -> int:
+    print(f"megaevent frames: error: {_cli_words(message)}", file=sys.stderr)
+    return code
+
+
 def run(args: argparse.Namespace) -> int:
+    notes, logger = _Notes(logging.WARNING), logging.getLogger("megaevent")
+    logger.addHandler(notes)
+    try:
+        return _run(args)
+    finally:
+        logger.removeHandler(notes)
+
+
+def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from .. import frames as _frames
     from ..png import encode_png, write_atomic
 
     src = Path(args.input)
     if not src.exists():
-        print(f"megaevent frames: {src} does not exist", file=sys.stderr)
-        return 2
+        return _error(f"{src} does not exist", 2)
+    try:
+        _frames._representation(args.representation, args.percentile, args.max_window_ms, args.bins, args.tau_us)
+    except ValueError as exc:
+        return _error(str(exc), 2)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        print(f"megaevent frames: error: {out}: exists and is not a directory", file=sys.stderr)
-        return 2
+        return _error(f"{out}: exists and is not a directory", 2)
     try:
         manifest_path, _, old_sets = _previous_export(out)
     except OSError as exc:
@@ -239,18 +359,16 @@ def run(args: argparse.Namespace) -> int:
         found = [MANIFEST_NAME] if manifest_path is not None else []
         found += [f"{name}/{c.name}" for name, csvs in old_sets.items() for c in csvs]
         shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
-        print(f"megaevent frames: error: {out}: already holds a frames export ({shown}); "
-              f"pass --overwrite to replace it, or choose another OUT", file=sys.stderr)
-        return 2
+        return _error(f"{out}: already holds a frames export ({shown}); pass --overwrite to replace it, or choose another OUT", 2)
+    rng = None
     try:
         if src.is_dir():
-            from ..datasets import open_dataset
+            from ..datasets import detect, open_dataset
 
+            if args.time_unit:
+                raise _BadArgument("--time-unit applies to a single recording; a dataset adapter knows its files' units")
             kw = {}
-            name = args.dataset or "auto"
-            from ..datasets import detect
-
-            chosen = detect(src) if name == "auto" else name
+            chosen = detect(src) if (args.dataset or "auto") == "auto" else args.dataset
             if chosen in ("brisbane", "nsavp", "generic"):
                 kw["window_us"] = int(args.window_ms * 1000)
                 if args.stride_ms is not None:
@@ -270,18 +388,26 @@ def run(args: argparse.Namespace) -> int:
             size = ds.sensor_size
         else:
             if args.dataset:
-                print("megaevent frames: --dataset needs a folder", file=sys.stderr)
-                return 2
-            sets, pairs, size = _single(args)
-    except (FileNotFoundError, ValueError) as exc:
-        hint = " (on the command line: --sensor-size W H)" if "pass sensor_size" in str(exc) else ""
-        print(f"megaevent frames: {exc}{hint}", file=sys.stderr)
-        return 1
+                raise _BadArgument("--dataset needs a folder")
+            sets, pairs, size, rng = _single(args)
+    except _BadArgument as exc:
+        return _error(str(exc), 2)
+    except (ValueError, OSError) as exc:  # FileNotFoundError, RecordingError and DatasetFileError among them
+        return _error(str(exc), 1)
     chosen_sets = list(sets) if args.sets is None else [s.strip() for s in args.sets.split(",") if s.strip()]
     unknown = [s for s in chosen_sets if s not in sets]
     if unknown:
-        print(f"megaevent frames: unknown set(s) {unknown}; this input has {list(sets)}", file=sys.stderr)
-        return 2
+        return _error(f"unknown set(s) {unknown}; this input has {list(sets)}", 2)
+    counts = {s: len(sets[s]) if args.limit is None else min(args.limit, len(sets[s])) for s in chosen_sets}
+    total = sum(counts.values())
+    if total == 0:  # before OUT is touched: nothing is written, nothing blocks the corrected rerun
+        return _error(_no_window(src, args, rng, not src.is_dir()), 2)
+    if args.format == "png" and args.representation in CHANNELS:
+        print(f"megaevent frames: note: {args.representation} PNGs are grey previews, channels side by side "
+              f"({CHANNELS[args.representation]}); --format npz keeps the values", file=sys.stderr)
+    made: List[Path] = []  # what this run created, in order: undone if it fails before writing a frame
+    if not out.exists():
+        made.append(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -290,32 +416,34 @@ def run(args: argparse.Namespace) -> int:
         try:
             _remove_previous_export(out)
         except OSError as exc:
-            print(f"megaevent frames: error: {out}: cannot remove the previous export: {exc}", file=sys.stderr)
-            return 1
+            return _error(f"{out}: cannot remove the previous export: {exc}", 1)
     render_kw = dict(percentile=args.percentile, bins=args.bins, max_window_ms=args.max_window_ms, tau_us=args.tau_us,
                      batch_size=args.batch_size)
     if args.hot_pixels:
         render_kw.update(hot_pixel_filter=True, hot_pixel_std=args.hot_pixel_std)
-    total = sum(len(sets[s]) if args.limit is None else min(args.limit, len(sets[s])) for s in chosen_sets)
     manifest: Dict[str, object] = {
         "input": str(src), "representation": args.representation, "format": args.format, "window_ms": args.window_ms,
-        "stride_ms": args.stride_ms, "convention": args.convention, "sensor_size": list(size) if size else None,
-        "hot_pixel_filter": bool(args.hot_pixels), "pairs": [dict(name=n, reference=r, query=q) for n, r, q in pairs], "sets": {},
+        "stride_ms": args.stride_ms, "keep_partial": bool(args.keep_partial), "convention": args.convention,
+        "sensor_size": list(size) if size else None, "hot_pixel_filter": bool(args.hot_pixels),
+        "pairs": [dict(name=n, reference=r, query=q) for n, r, q in pairs], "sets": {},
     }
     header = ["frame", "recording", "t_start", "t_end", "events", "easting", "northing"]
-    written = 0
+    written = 0  # frame files
     try:
-        with tqdm(total=total, unit="frame", disable=args.no_progress, file=sys.stderr) as bar:
+        with tqdm(total=total, unit="frame", disable=args.no_progress or not sys.stderr.isatty(), file=sys.stderr) as bar:
             for sname in chosen_sets:
                 ws = sets[sname]
                 folder = out / sname
+                if not folder.exists():
+                    made.append(folder)
                 folder.mkdir(parents=True, exist_ok=True)
                 names = ws.recording_names()
-                n_rows = len(ws) if args.limit is None else min(args.limit, len(ws))
+                n_rows = counts[sname]
                 rows_out: List[List[str]] = []
                 # frames.csv.part is a journal: a batch's rows are flushed to it before its frame
                 # files are written, so it lists every frame file an interrupted run may have left
                 # (which --overwrite then removes). frames.csv, sorted, replaces it at the end.
+                made.append(folder / PART_NAME)
                 with open(folder / PART_NAME, "w", newline="") as fcsv:
                     w = csv.writer(fcsv)
                     w.writerow(header)
@@ -329,27 +457,54 @@ def run(args: argparse.Namespace) -> int:
                         for k, row in enumerate(rows):
                             frame = batch.frames[k]
                             if args.format == "png":
-                                write_atomic(folder / f"{row:06d}.png", encode_png(preview(frame, args.representation)))
+                                write_atomic(folder / f"{row:06d}.png", encode_png(preview(frame, args.representation, args.percentile)))
                             else:
                                 buf = io.BytesIO()
                                 np.savez(buf, frame=frame, t_start=batch.t_start[k], t_end=batch.t_end[k], events=batch.n_events[k])
                                 write_atomic(folder / f"{row:06d}.npz", buf.getvalue())
+                            written += 1
                         rows_out.extend(batch_rows)
                         bar.update(len(rows))
-                        written += len(rows)
                 rows_out.sort(key=lambda r: int(r[0]))
                 text = io.StringIO(newline="")
                 cw = csv.writer(text)
                 cw.writerow(header)
                 cw.writerows(rows_out)
+                made.append(folder / CSV_NAME)
                 write_atomic(folder / CSV_NAME, text.getvalue().encode())
                 (folder / PART_NAME).unlink()
+                # Events in no frame: after the last window (a dropped partial window, windows without
+                # GPS); not counted for a --limit export, which stops early on purpose.
+                after = None if n_rows < len(ws) else _events_after(ws, np.arange(n_rows))
+                if after:
+                    hint = "" if src.is_dir() or args.keep_partial else "; --keep-partial exports the partial window"
+                    print(f"megaevent frames: note: {after:,} event{'s' * (after > 1)} after the last window of {sname} in no frame{hint}",
+                          file=sys.stderr)
+                if not n_rows:
+                    print(f"megaevent frames: note: set {sname} has no window", file=sys.stderr)
                 manifest["sets"][sname] = {"frames": len(rows_out), "recordings": len(ws.recordings), "dropped_without_gps": ws.dropped,  # type: ignore[index]
+                                           "events_after_last_window": after,
                                            "zone": str(ws.zone) if ws.zone else None, **{k: v for k, v in ws.meta.items() if np.isscalar(v)}}
         # last: a complete manifest means a complete export
         write_atomic(out / MANIFEST_NAME, json.dumps(manifest, indent=2).encode())
-    except (FileNotFoundError, ValueError, OSError) as exc:
-        print(f"\nmegaevent frames: {exc}", file=sys.stderr)
-        return 1
+    except BaseException as exc:
+        if not written:
+            _undo(made)
+        if isinstance(exc, (ValueError, OSError)):
+            return _error(str(exc), 1)
+        raise
     print(f"wrote {written} {args.representation} frames ({args.format}) in {len(chosen_sets)} set(s) to {out}/", file=sys.stderr)
     return 0
+
+
+def _undo(made: List[Path]) -> None:
+    """Removes what a run created (files, then folders left empty), newest first: a run that
+    wrote no frame leaves nothing that would block the next one."""
+    for path in reversed(made):
+        try:
+            if path.is_dir():
+                path.rmdir()  # only when empty
+            else:
+                path.unlink(missing_ok=True)
+        except OSError:
+            pass

@@ -10,7 +10,8 @@ Formats (by extension): Prophesee RAW EVT 2.0 / 3.0 and DAT, AEDAT 4.0 and text 
 eventcv), AEDAT 2.0 (DAVIS addresses, decoded with NumPy); HDF5 in the Prophesee, NSAVP, DSEC
 and plain layouts (h5py); ROS1 bags with ``dvs_msgs/EventArray`` or
 ``event_camera_msgs/EventPacket`` (rosbags, EVT payloads decoded by eventcv); NumPy
-``.npy``/``.npz``. See ``sources.py`` for what each one states.
+``.npy``/``.npz``. ``sources.FORMATS`` lists each with where its sensor size and time unit come
+from (text files state neither: ``sensor_size`` and ``time_unit`` are required for them).
 """
 
 from .errors import MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsortedEventsError, UnsupportedFormatError

@@ -7,6 +7,10 @@ from typing import Optional, Union
 
 PathLike = Union[str, Path]
 
+#: The remedies messages name, in the library's words (``megaevent frames`` words them as its options).
+PASS_SENSOR_SIZE = "pass sensor_size=(width, height)"
+PASS_TIME_UNIT = "pass time_unit='s', 'ms', 'us' or 'ns'"
+
 
 class RecordingError(ValueError):
     """A recording that cannot be read as asked; the message names the file."""

@@ -37,7 +37,7 @@ class Evt2Source(Source):
 
     def __init__(self, path: Path, header: RawHeader) -> None:
         self.path, self.header, self.sensor_size = path, header, header.geometry
-        self.size_hint = header.size_hint()
+        self.assumed_size = header.plugin_geometry()
         self._lock = threading.Lock()  # one reader of the file and of the buffer at a time
         self._file: Optional[BinaryIO] = None
         # Kept between reads: a fresh buffer of several MB a read would fault its pages in again.

@@ -1,7 +1,8 @@
 """What the headers of event files state: encoding, sensor geometry, where the payload starts.
 
 Only statements are read here, never guesses: a Prophesee RAW file without a ``% geometry`` line
-(or a ``% format ...;width=..;height=..`` line) has no stated size, whatever its events span.
+(or a ``% format ...;width=..;height=..`` line) has no stated size, whatever its events span. Its
+``plugin_name`` may still name a camera whose sensor is known (:data:`PLUGIN_GEOMETRY`).
 Each reader also checks that the payload is a whole number of records, so a file cut in the
 middle of a word, an event or a packet is reported as truncated instead of read short.
 """
@@ -19,12 +20,15 @@ from .errors import RecordingError, TruncatedFileError, UnsupportedFormatError
 
 SensorSize = Tuple[int, int]
 
-# Plugin names of Prophesee cameras and their sensors' size. Used only to suggest a size in an
-# error message: a header that names a plugin still states no geometry.
-_PLUGIN_HINTS = (
-    ("gen41", (1280, 720)), ("imx636", (1280, 720)), ("gen4", (1280, 720)),
-    ("gen31", (640, 480)), ("gen3", (640, 480)), ("imx8", (640, 512)), ("genx320", (320, 320)),
-)
+#: Sensor (width, height) of the Prophesee HAL plugins that wrote RAW files before headers stated a
+#: geometry, by exact ``plugin_name``: OpenEB's table for such files (``plugins_map`` of its
+#: legacy RAW constants, hal_psee_plugins), with which Metavision opens them. A RAW file without a
+#: geometry line takes its plugin's size from here (``--sensor-size`` / ``sensor_size`` overrides it).
+PLUGIN_GEOMETRY: Dict[str, SensorSize] = {
+    "hal_plugin_gen3_fx3": (640, 480), "hal_plugin_gen31_fx3": (640, 480), "hal_plugin_gen31_evk2": (640, 480),
+    "hal_plugin_gen31_evk3": (640, 480), "hal_plugin_gen4_fx3": (1280, 720), "hal_plugin_gen4_evk2": (1280, 720),
+    "hal_plugin_gen41_evk2": (1280, 720), "hal_plugin_gen41_evk3": (1280, 720),
+}
 
 
 def _header_lines(data: bytes, marker: bytes, end: str = "end") -> Tuple[int, Dict[str, str], bool]:
@@ -82,9 +86,15 @@ class RawHeader:
     def word_bytes(self) -> int:
         return {"evt2": 4, "evt21": 8, "evt3": 2}[self.encoding]
 
-    def size_hint(self) -> Optional[SensorSize]:
-        plugin = self.fields.get("plugin_name", "").lower()
-        return next((size for key, size in _PLUGIN_HINTS if key in plugin), None)
+    def plugin_geometry(self) -> Optional[Tuple[SensorSize, str]]:
+        """``(size, why)`` of the sensor the header's ``plugin_name`` implies (:data:`PLUGIN_GEOMETRY`),
+        for a header that states no geometry; else None."""
+        plugin = self.fields.get("plugin_name", "")
+        size = PLUGIN_GEOMETRY.get(plugin) if self.geometry is None else None
+        if size is None:
+            return None
+        return size, (f"the header states no geometry; its plugin {plugin} is a {size[0]} x {size[1]} sensor "
+                      "(Prophesee's table of RAW plugins), so that size is used")
 
 
 #: The longest ``%`` header a RAW file may have; longer is taken for a damaged or non-RAW file.
@@ -162,6 +172,8 @@ def read_dat_header(path: Path) -> DatHeader:
         data = f.read(1 << 16)
     size = path.stat().st_size
     n, fields, unterminated = _header_lines(data, b"%")
+    if n == 0:
+        raise UnsupportedFormatError(path, f"not a Prophesee DAT file: it has no '%' header (it starts with {data[:20]!r})")
     if unterminated or len(data) < n + 2:
         raise TruncatedFileError(path, "the file ends inside its DAT header")
     event_bytes = data[n + 1]  # data[n] is the event type (0 = CD)

@@ -13,6 +13,7 @@ first event unless ``start_us`` is given, complete windows only unless ``keep_pa
 from __future__ import annotations
 
 import concurrent.futures
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, List, NamedTuple, Optional, Sequence, Tuple, Union
@@ -24,11 +25,13 @@ from .. import frames as _frames
 from .._columns import event_spec
 from .._numbers import integer as _integer
 from ..events import EVENT_DTYPE
-from .errors import SensorSizeError, UnsortedEventsError
+from .errors import PASS_SENSOR_SIZE, SensorSizeError, UnsortedEventsError
 from .headers import SensorSize
 from .sources import _END, _START, ArraySource, Source, compact, open_source
 
 PathLike = Union[str, Path]
+#: Notes on what was assumed (a RAW plugin's sensor size); with no logging set up they go to stderr.
+log = logging.getLogger(__name__)
 #: When ``batch_size`` is not given, a batch holds at most MAX_BATCH windows, BATCH_BYTES of
 #: frames and, at the recording's mean event rate, BATCH_EVENTS events: memory stays bounded
 #: (about 2 x (BATCH_EVENTS x 32 B + BATCH_BYTES) with prefetching) whatever the file's length.
@@ -94,8 +97,10 @@ def frame_nbytes(representation: str, sensor_size: SensorSize, bins: int = 5) ->
 class EventRecording:
     """An event recording, read lazily by time.
 
-    ``sensor_size`` is needed only when the file states none (Prophesee RAW without a geometry
-    line, DAT, text, bare NumPy, DSEC-style HDF5); given for a file that states one, it must agree.
+    ``sensor_size`` is needed only when the file states none (DAT, text, bare NumPy, DSEC-style
+    HDF5); given for a file that states one, it must agree. A Prophesee RAW file without a geometry
+    line takes the sensor of its ``plugin_name`` (``headers.PLUGIN_GEOMETRY``, logged as a warning
+    of ``megaevent.io.recording``) unless ``sensor_size`` is given.
     ``hot_pixel_filter`` drops the pixels whose event count over the *whole* recording exceeds
     mean + ``hot_pixel_std`` x std of the active pixels (eventcv's rule, counted exactly in one
     pass over the file on first use); ``hot_pixels`` adds a fixed list of ``(x, y)`` pixels to drop
@@ -119,10 +124,11 @@ class EventRecording:
             if stated is not None and given is not None and tuple(stated) != given:
                 raise SensorSizeError(self.path, f"the file states a {stated[0]} x {stated[1]} sensor but sensor_size={given} was given")
             size = stated if stated is not None else given
+            if size is None and self.source.assumed_size is not None:
+                size, why = self.source.assumed_size
+                log.warning("%s: %s; %s to use another", self.path, why, PASS_SENSOR_SIZE)
             if size is None:
-                hint = getattr(self.source, "size_hint", None)
-                extra = f" (its plugin name suggests a {hint[0]} x {hint[1]} sensor)" if hint else ""
-                raise SensorSizeError(self.path, f"the file states no sensor size{extra}; pass sensor_size=(width, height). "
+                raise SensorSizeError(self.path, f"the file states no sensor size; {PASS_SENSOR_SIZE}. "
                                                  "It is not taken from the events: they only bound what fired.")
         except BaseException:
             self.source.close()
@@ -442,8 +448,9 @@ def read_events(path: Union[PathLike, np.ndarray], sensor_size: Optional[Sequenc
 
     Returns ``(events, sensor_size)``: a structured array with fields ``x, y, t, p``
     (:data:`megaevent.events.EVENT_DTYPE`: ``t`` in µs, ``p`` 1 = ON) and ``(width, height)``,
-    from the header where the file states it, else from ``sensor_size`` (an error when neither
-    says). ``sort=True`` stable-sorts events whose timestamps go backwards instead of raising.
+    from the header where the file states it, else from ``sensor_size``, else from a RAW file's
+    plugin (an error when none says). ``sort=True`` stable-sorts events whose timestamps go
+    backwards instead of raising.
     Keyword arguments go to :class:`EventRecording` (``hot_pixel_filter``, ``time_unit``, ...)."""
     with EventRecording(path, sensor_size, _check_array_order=not sort, **kwargs) as rec:
         if not sort:

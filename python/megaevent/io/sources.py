@@ -31,7 +31,7 @@ import numpy as np
 
 from .._numbers import not_whole
 from ..events import EVENT_DTYPE
-from .errors import MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsupportedFormatError
+from .errors import PASS_SENSOR_SIZE, PASS_TIME_UNIT, MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsupportedFormatError
 from .headers import SensorSize, read_aedat2_header, read_aedat4_header, read_dat_header, read_raw_header
 
 #: eventcv's ``(N, 4)`` uint64 rows ``x, y, t, p`` seen as records, without a copy.
@@ -62,6 +62,8 @@ class Source:
     path: Optional[Path] = None
     format: str = ""
     sensor_size: Optional[SensorSize] = None  # stated by the file, or None
+    #: ``(size, why)`` taken where neither the file states a size nor one is given (a RAW file's plugin)
+    assumed_size: Optional[Tuple[SensorSize, str]] = None
     n_events: Optional[int] = None
 
     def time_range(self) -> Optional[Tuple[int, int]]:
@@ -170,7 +172,7 @@ def open_raw(path: Path) -> Source:
                                                "every event (it takes no payload offset); read this file with another EVT decoder "
                                                "(the Metavision SDK, expelliarmus)")
     src = EventcvSource(path, header.encoding, header.geometry)
-    src.size_hint = header.size_hint()  # type: ignore[attr-defined]
+    src.assumed_size = header.plugin_geometry()
     src.header = header  # type: ignore[attr-defined]
     return src
 
@@ -234,7 +236,7 @@ def open_aedat2(path: Path, sensor_size: Optional[SensorSize]) -> ArraySource:
     size = stated or sensor_size
     if size is None:
         what = f"names the chip {header.chip!r}, whose sensor size is not known" if header.chip else "names no AEChip, so its sensor size is unknown"
-        raise SensorSizeError(path, f"the AEDAT 2.0 header {what}; pass sensor_size=(width, height)")
+        raise SensorSizeError(path, f"the AEDAT 2.0 header {what}; {PASS_SENSOR_SIZE}")
     w, h = int(size[0]), int(size[1])
     rec = np.fromfile(path, _AEDAT2_RECORD, count=header.n_events, offset=header.header_bytes)
     if len(rec) != header.n_events:
@@ -311,6 +313,11 @@ def open_numpy(path: Path) -> ArraySource:
 
 
 def _open_numpy(path: Path) -> ArraySource:
+    with open(path, "rb") as f:
+        magic = f.read(6)
+    if not (magic == b"\x93NUMPY" or magic[:4] in (b"PK\x03\x04", b"PK\x05\x06")):
+        raise UnsupportedFormatError(path, f"not a NumPy file: a .npy starts with b'\\x93NUMPY' and a .npz is a zip archive, but it "
+                                           f"starts with {magic!r}")
     data = np.load(path, allow_pickle=False)
     stated: Optional[SensorSize] = None
     if isinstance(data, np.ndarray):
@@ -796,12 +803,35 @@ class BagSource(Source):
             self._tmp.unlink(missing_ok=True)
 
 
+#: Every format read: (name, extensions, where its sensor size comes from, its time unit). The
+#: readers dispatch on these extensions; ``megaevent frames --help`` and the README list them.
+FORMATS: Tuple[Tuple[str, Tuple[str, ...], str, str], ...] = (
+    ("Prophesee RAW EVT 2.0 / 3.0", (".raw",), "header, else its plugin_name's sensor", "µs"),
+    ("Prophesee DAT, CD events", (".dat",), "header, else given", "µs"),
+    ("AEDAT 4.0", (".aedat4", ".aedat"), "header", "µs"),
+    ("AEDAT 2.0, jAER DAVIS chips", (".aedat",), "its chip, else given", "µs"),
+    ("HDF5: Prophesee, NSAVP, DSEC, plain", (".h5", ".hdf5", ".hdf"), "attributes, else given",
+     "µs (NSAVP: ns); a units attribute, or the unit given, overrides"),
+    ("ROS1 bag: dvs_msgs, event_camera_msgs", (".bag",), "messages", "µs"),
+    ("NumPy: x, y, t, p fields or arrays", (".npy", ".npz"), ".npz sensor_size or resolution, else given", "integer µs"),
+    ("text: t x y p a line, or a header row", (".txt", ".csv"), "given", "must be given"),
+)
+#: Formats whose unit ``time_unit`` sets: the one text files need, the one HDF5 files override.
+TIME_UNIT_SUFFIXES = (".txt", ".csv", ".h5", ".hdf5", ".hdf")
+
+
 def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_unit: Optional[str] = None,
                 topic: Optional[str] = None, hdf5_layout: Optional[str] = None) -> Source:
     """The source for a file, chosen by its extension (and checked against its magic bytes)."""
     suffix = "".join(path.suffixes[-1:]).lower()
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such recording")
+    if path.stat().st_size == 0:
+        raise RecordingError(path, "the file is empty (0 bytes): no header and no events")
+    if time_unit is not None and suffix not in TIME_UNIT_SUFFIXES:
+        raise RecordingError(path, f"time_unit applies to text and HDF5 files only; {suffix or 'this'} files give their times in µs")
+    if time_unit is not None and time_unit not in _NS_PER_UNIT:
+        raise ValueError(f"time_unit must be one of {sorted(_NS_PER_UNIT)}, got {time_unit!r}")
     if suffix == ".raw":
         return open_raw(path)
     if suffix == ".dat":
@@ -820,7 +850,10 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
         return open_numpy(path)
     if suffix in (".txt", ".csv"):
         if sensor_size is None:
-            raise SensorSizeError(path, "text event files state no sensor size; pass sensor_size=(width, height)")
+            raise SensorSizeError(path, f"text event files state no sensor size; {PASS_SENSOR_SIZE}")
+        if time_unit is None:
+            raise RecordingError(path, f"text event files state no time unit, and guessing it from the values can be wrong by 1000x; "
+                                       f"{PASS_TIME_UNIT}")
         return EventcvSource(path, "text", None, time_unit=time_unit)
-    raise UnsupportedFormatError(path, f"unknown event file extension {suffix!r}; read are .raw, .dat, .aedat4, .aedat, .h5/.hdf5, "
-                                       ".bag, .npy/.npz, .txt/.csv")
+    known = sorted({e for _, exts, _, _ in FORMATS for e in exts})
+    raise UnsupportedFormatError(path, f"unknown event file extension {suffix!r}; read are {', '.join(known)}")

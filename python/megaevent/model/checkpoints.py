@@ -12,7 +12,15 @@ Layouts, and where they were read from:
     facebookresearch/dinov2 ``DinoVisionTransformer``: ``cls_token (1,1,D)``,
     ``pos_embed (1,1+37*37,D)``, optional ``register_tokens (1,R,D)``, ``mask_token (1,D)``
     (dropped: pretraining only), ``patch_embed.proj``, ``blocks.N.*`` (or FSDP-chunked
-    ``blocks.C.N.*``), ``norm``. Backbone only.
+    ``blocks.C.N.*``), ``norm``. Backbone only; its position embedding is interpolated as
+    ``DinoVisionTransformer`` does by default (offset 0.1, no antialias), as in the code that
+    trained GEPT and MegaEvent.
+``dinov2-hub``
+    The same tensors from torch.hub's register models (``dinov2_vit*14_reg4_pretrain.pth``),
+    which interpolate with offset 0 and antialias. A bare DINOv2 dict with registers is taken for
+    one when its name is the hub's; one trained at another size than their 518 px is not; any
+    other is taken for one with a warning, as its tensors cannot tell it from a GEPT or MegaEvent
+    backbone saved on its own (``layout="dinov2"`` says it is one).
 ``gept``
     GEPT event encoders: a ``dinov2`` state dict under ``"event_encoder"`` (GEPT builds
     ``vit_small`` / ``vit_base(num_register_tokens=4)`` with ``block_chunks=0``). Backbone only.
@@ -25,6 +33,8 @@ Layouts, and where they were read from:
     ``{"format_version", "model", "config", "meta"}`` with ``model`` holding ``encoder.*``
     (DINOv2 layout), ``aggregator.*`` (SALAD) and ``proj.*``; ``config`` holds the geometry
     (``n_head``, ``num_register_tokens``, ``salad_*``, ``tencode_mean/std``, ``representation``).
+    Trained with ``salad_proj: false`` (the authors' default) it has no ``proj.*``: SALAD's output
+    is the descriptor (64 x 128 + 256 = 8448), and the model is built without a projection.
 ``megaevent``
     This package's ``MegaEvent.save``: ``model.safetensors`` (config in its metadata) and
     ``config.json`` beside it (an unreadable ``config.json`` is ignored with a warning).
@@ -54,8 +64,12 @@ LAYOUTS: Dict[str, str] = {
     "megaloc": "MegaLoc weights: backbone.* (or backbone.model.*) + aggregator.agg.* + aggregator.linear.*",
     "gept": "GEPT event encoder: a DINOv2 backbone under 'event_encoder'",
     "dinov2": "facebookresearch/dinov2 backbone: cls_token, pos_embed, [register_tokens,] patch_embed, blocks, norm",
+    "dinov2-hub": "torch.hub DINOv2 with registers (dinov2_vit*14_reg4_pretrain.pth): a dinov2 backbone, offset 0 + antialias",
 }
-BACKBONE_ONLY = ("dinov2", "gept")
+BACKBONE_ONLY = ("dinov2", "dinov2-hub", "gept")
+#: torch.hub's DINOv2 register models: their file names, and the grid all of them were trained at (518 px).
+_HUB_REG_FILE = re.compile(r"dinov2_vit[sblg]14_reg4_pretrain\.pth")
+_HUB_GRID = 37
 PARTS = ("backbone", "aggregator", "proj")
 _CHUNKED = re.compile(r"^blocks\.\d+\.(\d+)\.")
 _LIST_LIMIT = 12
@@ -237,11 +251,30 @@ def detect_layout(ckpt: Checkpoint) -> str:
     if any(k.startswith("encoder.") for k in keys) and any(k.startswith("aggregator.") for k in keys):
         return "megaevent-release"  # the release's bare state dict
     if "pos_embed" in obj and any(k.startswith("blocks.") for k in keys):
-        return "dinov2"
+        return _dinov2_kind(ckpt)
     raise ValueError(
         f"{ckpt.path}: cannot tell the checkpoint layout from its keys ({_first_keys(obj)}); "
         f"known layouts: " + "; ".join(f"{k} = {v}" for k, v in LAYOUTS.items())
     )
+
+
+def _dinov2_kind(ckpt: Checkpoint) -> str:
+    """``dinov2`` or ``dinov2-hub`` for a bare DINOv2 dict (the two differ only with registers)."""
+    obj = ckpt.obj
+    pos = obj["pos_embed"]
+    if "register_tokens" not in obj or not isinstance(pos, Tensor) or pos.ndim != 3 or pos.shape[1] != 1 + _HUB_GRID ** 2:
+        return "dinov2"
+    if _HUB_REG_FILE.fullmatch(ckpt.path.name):
+        return "dinov2-hub"
+    warnings.warn(
+        f"{ckpt.path}: a DINOv2 backbone with registers, which may be a torch.hub *_reg model (position embedding "
+        "interpolated with offset 0 and antialias) or a GEPT or MegaEvent backbone saved on its own (offset 0.1, no "
+        "antialias); neither its name nor its tensors tell, so it loads as the hub model. Pass layout='dinov2' if it is "
+        "a GEPT or MegaEvent backbone, or layout='dinov2-hub' to confirm",
+        UserWarning,
+        stacklevel=5,  # from_checkpoint's caller
+    )
+    return "dinov2-hub"
 
 
 def _plain(v: Any) -> Any:
@@ -283,9 +316,8 @@ def map_checkpoint(ckpt: Checkpoint, layout: Optional[str] = None) -> Mapped:
     obj = ckpt.obj
     parts = ("backbone",) if layout in BACKBONE_ONLY else PARTS
     m = Mapped(layout, {}, {}, parts)
-    if layout == "dinov2":
+    if layout in ("dinov2", "dinov2-hub"):
         src = obj
-        m.hints["registers"] = "register_tokens" in obj
     elif layout == "gept":
         src = obj.get("event_encoder")
         if not isinstance(src, Mapping):
@@ -303,7 +335,7 @@ def map_checkpoint(ckpt: Checkpoint, layout: Optional[str] = None) -> Mapped:
         raise CheckpointMismatchError(
             f"{ckpt.path}: layout {layout!r} ({LAYOUTS[layout]}) expects tensors only; non-tensor entries: {bad}"
         )
-    if layout in ("dinov2", "gept"):
+    if layout in BACKBONE_ONLY:
         _backbone(src, "", m)
     elif layout == "megaloc":
         prefix = "backbone.model." if any(str(k).startswith("backbone.model.") for k in src) else "backbone."
@@ -350,7 +382,7 @@ def infer_geometry(m: Mapped) -> Dict[str, Any]:
         out["mlp_ratio"] = sh[0] / dim
     if dim:
         out["num_heads"] = max(1, dim // 64)  # DINOv2 heads are 64 wide; shapes cannot tell
-    if m.layout == "dinov2" and m.hints.get("registers"):
+    if m.layout == "dinov2-hub":
         out["interpolate_offset"], out["interpolate_antialias"] = 0.0, True  # the hub's *_reg models
 
     salad: Dict[str, Any] = {}
@@ -362,14 +394,13 @@ def infer_geometry(m: Mapped) -> Dict[str, Any]:
     model: Dict[str, Any] = {}
     if sh := _shape(s, "proj.weight"):
         model["descriptor_dim"] = sh[0]
-
     cfg = m.hints.get("release_config") or {}
+    if m.layout == "megaevent-release" and (cfg.get("salad_proj") is False or ("salad_proj" not in cfg and "proj.weight" not in s)):
+        model["descriptor_dim"] = None  # the authors' salad_proj: false: SALAD's output is the descriptor
+
     if cfg:
-        if cfg.get("aggregator", "salad") != "salad" or cfg.get("salad_proj") is False:
-            raise ValueError(
-                f"release config describes aggregator={cfg.get('aggregator')!r}, salad_proj={cfg.get('salad_proj')!r}; "
-                "this network is SALAD followed by the projection"
-            )
+        if cfg.get("aggregator", "salad") != "salad":
+            raise ValueError(f"release config describes aggregator={cfg.get('aggregator')!r}; this network's aggregator is SALAD")
         for ours, theirs in (("embed_dim", "n_embed"), ("num_heads", "n_head"), ("depth", "n_layer"),
                              ("num_register_tokens", "num_register_tokens"), ("patch_size", "P")):
             if theirs in cfg:

@@ -45,11 +45,13 @@ class MegaEvent(nn.Module):
     """``(B, 3, H, W)`` float batch -> ``(B, descriptor_dim)`` L2-normalised place descriptors.
 
     ``backbone`` is ``"vits14"`` (384 wide, 6 heads, no registers), ``"vitb14"`` (768 wide, 12
-    heads, 4 registers) or a :class:`ViTConfig`. ``image_size``, ``mean``, ``std`` and
-    ``representation`` describe the input the weights expect; they travel with the checkpoint
-    and drive :meth:`preprocess`. H and W must be multiples of the patch size (14) and give more
-    patches than SALAD has clusters (64 clusters: at least 126 x 126). An empty batch (B = 0) is
-    a ``ValueError`` ("no frames given"), as an empty frame list is for :meth:`preprocess`.
+    heads, 4 registers) or a :class:`ViTConfig`. ``descriptor_dim=None`` leaves out the
+    projection: the descriptor is SALAD's own (``salad.out_dim``; the authors' ``salad_proj:
+    false``). ``image_size``, ``mean``, ``std`` and ``representation`` describe the input the
+    weights expect; they travel with the checkpoint and drive :meth:`preprocess`. H and W must be
+    multiples of the patch size (14) and give more patches than SALAD has clusters (64 clusters: at
+    least 126 x 126). An empty batch (B = 0) is a ``ValueError`` ("no frames given"), as an empty
+    frame list is for :meth:`preprocess`.
     """
 
     def __init__(
@@ -57,7 +59,7 @@ class MegaEvent(nn.Module):
         backbone: Union[str, ViTConfig] = "vits14",
         *,
         salad: Optional[SaladConfig] = None,
-        descriptor_dim: int = DESCRIPTOR_DIM,
+        descriptor_dim: Optional[int] = DESCRIPTOR_DIM,
         image_size: int = INFERENCE_SIZE,
         mean: Sequence[float] = IMAGENET_MEAN,
         std: Sequence[float] = IMAGENET_STD,
@@ -65,7 +67,7 @@ class MegaEvent(nn.Module):
     ) -> None:
         super().__init__()
         vit, salad = resolve_backbone(backbone), salad or SaladConfig()
-        if int(descriptor_dim) < 1:
+        if descriptor_dim is not None and int(descriptor_dim) < 1:
             raise ValueError(f"descriptor_dim must be positive, got {descriptor_dim}")
         if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
             raise ValueError(f"mean and std need 3 values with std > 0, got {tuple(mean)} / {tuple(std)}")
@@ -78,18 +80,22 @@ class MegaEvent(nn.Module):
         self.mean, self.std = tuple(float(v) for v in mean), tuple(float(v) for v in std)
         self.backbone = DinoViT(vit)
         self.aggregator = SALAD(vit.embed_dim, salad)
-        self.proj = nn.Linear(salad.out_dim, int(descriptor_dim))
+        self.proj = nn.Identity() if descriptor_dim is None else nn.Linear(salad.out_dim, int(descriptor_dim))
         self.load_report: Optional[LoadReport] = None
 
     @property
+    def projected(self) -> bool:
+        return isinstance(self.proj, nn.Linear)
+
+    @property
     def descriptor_dim(self) -> int:
-        return self.proj.out_features
+        return self.proj.out_features if self.projected else self.salad.out_dim
 
     def extra_repr(self) -> str:
         v, s = self.vit, self.salad
         return (f"{backbone_name(v) or 'custom ViT'}: {v.embed_dim} wide, {v.depth} blocks, {v.num_heads} heads, "
                 f"{v.num_register_tokens} registers; SALAD {s.num_clusters}x{s.cluster_dim}+{s.token_dim}; "
-                f"{s.out_dim} -> {self.descriptor_dim}")
+                + (f"{s.out_dim} -> {self.descriptor_dim}" if self.projected else f"{s.out_dim}, no projection"))
 
     def describe(self) -> str:
         return f"MegaEvent({self.extra_repr()})"
@@ -139,7 +145,7 @@ class MegaEvent(nn.Module):
             "backbone": backbone_name(self.vit),
             "vit": asdict(self.vit),
             "salad": asdict(self.salad),
-            "descriptor_dim": self.descriptor_dim,
+            "descriptor_dim": self.descriptor_dim if self.projected else None,
             "image_size": self.image_size,
             "mean": list(self.mean),
             "std": list(self.std),
@@ -184,7 +190,8 @@ class MegaEvent(nn.Module):
     @classmethod
     def from_checkpoint(cls, path: PathLike, *, layout: Optional[str] = None, strict: bool = True,
                         **overrides: Any) -> "MegaEvent":
-        """Build the model a checkpoint describes and load it; the layout is detected unless given.
+        """Build the model a checkpoint describes and load it, in eval mode (a loaded checkpoint is
+        for inference: call ``.train()`` to fine-tune it); the layout is detected unless given.
 
         Geometry comes from the tensors' shapes (and the config the file carries). ``overrides``
         replace any ``ViTConfig`` field (``num_heads``: shapes cannot tell it; DINOv2's 64-wide
@@ -196,7 +203,7 @@ class MegaEvent(nn.Module):
         mapped = map_checkpoint(ckpt, layout)
         model = cls._build(ckpt, mapped, overrides)
         model.load_report = check_and_load(model, mapped, path, strict, model.describe())
-        return model
+        return model.eval()
 
     @classmethod
     def _build(cls, ckpt: Checkpoint, mapped: Any, overrides: Dict[str, Any]) -> "MegaEvent":
