@@ -99,13 +99,13 @@ def test_write_atomic_and_demo_follow_the_umask(tmp_path: Path):
     old = os.umask(0o002)
     try:
         write_atomic(tmp_path / "sub" / "a.bin", b"abc")
-        assert main(["demo", str(tmp_path / "demo"), "--seconds", "0.1"]) == 0
+        assert main(["demo", str(tmp_path / "demo"), "--stream-only", "--seconds", "0.1"]) == 0
     finally:
         os.umask(old)
     assert (tmp_path / "sub" / "a.bin").read_bytes() == b"abc"
     assert stat.S_IMODE((tmp_path / "sub" / "a.bin").stat().st_mode) == 0o664
     demo = sorted((tmp_path / "demo").iterdir())
-    assert [p.name for p in demo] == ["frame_00000.png", "frame_00001.png"]  # no temporaries left
+    assert [p.name for p in demo] == ["000000.png", "000001.png"]  # no temporaries left
     assert all(stat.S_IMODE(p.stat().st_mode) == 0o664 for p in demo)
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["a.bin"]
 

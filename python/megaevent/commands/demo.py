@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List
 
+from ._args import count, positive_float, positive_int
+
 NAME = "demo"
 HELP = "the whole pipeline on a built-in route: synthetic places -> I2E events -> train the tiny model -> localise queries"
 EPILOG = ("Exit codes: 0 done, 1 a stage failed (its message says which), 2 bad arguments, 130 interrupted. A rerun into "
@@ -42,50 +44,26 @@ FIRST_TRAIN_PLACE = 100_000  # training places are other streets: their scenes n
 DEMO_STEPS = 150  # about two minutes of the tiny preset on two CPU cores
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive whole number (>= 1), got {value}")
-    return value
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {value}")
-    return value
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = EPILOG
     p.add_argument("out", nargs="?", default="megaevent-demo", help="output folder (default: %(default)s)")
-    p.add_argument("--places", type=_positive_int, default=100, help="held-out places along the route (default: %(default)s)")
-    p.add_argument("--train-places", type=_positive_int, default=None, help="training places (default: 2 x --places)")
-    p.add_argument("--steps", type=_count, default=DEMO_STEPS, help="training steps; 0 skips training (default: %(default)s)")
+    p.add_argument("--places", type=positive_int, default=100, help="held-out places along the route (default: %(default)s)")
+    p.add_argument("--train-places", type=positive_int, default=None, help="training places (default: 2 x --places)")
+    p.add_argument("--steps", type=count, default=DEMO_STEPS, help="training steps; 0 skips training (default: %(default)s)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the route, the I2E and the training (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     g = p.add_argument_group("the stream-only demo (--stream-only)")
     g.add_argument("--stream-only", action="store_true", help="only render a built-in synthetic event stream (a moving bar, 346 x 260) to PNG frames")
     g.add_argument("--representation", default="accumulate", choices=["accumulate", "countmask"], help="frame kind (default: %(default)s)")
-    g.add_argument("--seconds", type=_positive_float, default=1.0, help="stream length in seconds (default: %(default)s)")
-    g.add_argument("--window-ms", type=_positive_float, default=50.0, help="window length in ms (default: %(default)s)")
+    g.add_argument("--seconds", type=positive_float, default=1.0, help="stream length in seconds (default: %(default)s)")
+    g.add_argument("--window-ms", type=positive_float, default=50.0, help="window length in ms (default: %(default)s)")
 
 
 def _fail(message: str, code: int = 1) -> int:

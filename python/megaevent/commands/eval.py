@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
+from ._args import positive_float, positive_int
+
 NAME = "eval"
 HELP = "localise event queries against a reference set: Recall@N (both conventions), predictions, figures"
 EPILOG = ("Writes OUT/predictions.csv, OUT/results.md, OUT/figures/ and, last, OUT/metrics.json (a rerun removes the old "
@@ -28,24 +30,8 @@ PROTOCOLS = ("paper", "pooled")
 TAIL_POSITIONALS = "paths"  # OUT may follow the options (see megaevent.cli)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive whole number (>= 1), got {value}")
-    return value
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,14 +46,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--i2e", action="store_true", help="REF/QUERY hold intensity images: convert them with the Rust I2E (Real2Sim)")
     p.add_argument("--i2e-variant", default="saccade", choices=["saccade", "published"])
     p.add_argument("--seed", type=int, default=0, help="seed of the I2E conversion and the preview picks")
-    p.add_argument("--radius-m", type=_positive_float, default=25.0, help="a match is correct within this distance (default: %(default)s)")
+    p.add_argument("--radius-m", type=positive_float, default=25.0, help="a match is correct within this distance (default: %(default)s)")
     p.add_argument("--index", default="flat", choices=["flat", "fp16", "ivfpq", "hnsw"], help="search index (default: exact)")
-    p.add_argument("--batch-size", type=_positive_int, default=16)
+    p.add_argument("--batch-size", type=positive_int, default=16)
     p.add_argument("--workers", type=int, default=None, help="DataLoader workers rendering frames (default: 1 on CPU, 4 on CUDA)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     p.add_argument("--cache", default=None, help="descriptor cache folder (default: OUT/cache)")
-    p.add_argument("--stride", type=_positive_int, default=None, help="every N-th window of a dataset set (pooled default: 5)")
-    p.add_argument("--window-ms", type=_positive_float, default=50.0, help="dataset window length (default: %(default)s)")
+    p.add_argument("--stride", type=positive_int, default=None, help="every N-th window of a dataset set (pooled default: 5)")
+    p.add_argument("--window-ms", type=positive_float, default=50.0, help="dataset window length (default: %(default)s)")
     p.add_argument("--percentile", type=float, default=99.0, help="accumulate normalisation percentile of dataset windows")
     p.add_argument("--label", default=None, help="row label of the results table (default: the checkpoint's name)")
     p.add_argument("--no-figures", action="store_true")

@@ -21,6 +21,8 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from ._args import positive_float, positive_int
+
 NAME = "frames"
 HELP = "export 50 ms event frames (PNG or .npz) with positions from a recording or a dataset folder"
 CSV_NAME, PART_NAME, MANIFEST_NAME = "frames.csv", "frames.csv.part", "manifest.json"
@@ -68,26 +70,8 @@ def _epilog() -> str:
     ])
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive whole number (>= 1), got {value}")
-    return value
 
 
-def _positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
-    if not (np.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -102,8 +86,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="replace an export already in OUT: delete the frame files its frames.csv lists, its CSVs and manifest first")
     p.add_argument("--representation", "-r", default="accumulate", choices=REPRESENTATIONS, help="frame representation (default: %(default)s)")
     p.add_argument("--format", "-f", default="png", choices=list(FRAME_EXTS), help="frame file format (default: %(default)s)")
-    p.add_argument("--window-ms", type=_positive_float, default=50.0, help="window length in ms (default: %(default)s)")
-    p.add_argument("--stride-ms", type=_positive_float, default=None, help="window step in ms (default: the window length)")
+    p.add_argument("--window-ms", type=positive_float, default=50.0, help="window length in ms (default: %(default)s)")
+    p.add_argument("--stride-ms", type=positive_float, default=None, help="window step in ms (default: the window length)")
     p.add_argument("--keep-partial", action="store_true", help="also export the trailing window that runs past the last event")
     p.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
                    help="sensor width and height, for a file that states none (default: the file's)")
@@ -123,11 +107,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock-offset-s", type=float, default=0.0, help="GPS time = recording time + this offset in s (default: %(default)s)")
     p.add_argument("--convention", default="centre", choices=["start", "centre", "end"],
                    help="the time of a window its position is taken at (default: %(default)s)")
-    p.add_argument("--limit", type=_positive_int, default=None, help="export at most this many frames per set, >= 1 (default: all)")
-    p.add_argument("--batch-size", type=_positive_int, default=None, help="windows rendered per kernel call, >= 1 (default: by frame size)")
+    p.add_argument("--limit", type=positive_int, default=None, help="export at most this many frames per set, >= 1 (default: all)")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="windows rendered per kernel call, >= 1 (default: by frame size)")
     p.add_argument("--percentile", type=float, default=99.0,
                    help="accumulate, countmask and the histogram preview: the count percentile that saturates (default: %(default)s)")
-    p.add_argument("--bins", type=_positive_int, default=5, help="voxel time bins, >= 1 (default: %(default)s)")
+    p.add_argument("--bins", type=positive_int, default=5, help="voxel time bins, >= 1 (default: %(default)s)")
     p.add_argument("--max-window-ms", type=float, default=30.0, help="timesurface: the longest of its windows in ms (default: %(default)s)")
     p.add_argument("--tau-us", type=float, default=5_000.0, help="exp_timesurface: decay time in µs (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on a terminal only)")

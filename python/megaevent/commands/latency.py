@@ -17,6 +17,8 @@ import sys
 from pathlib import Path
 from typing import List
 
+from ._args import count, positive_int
+
 NAME = "latency"
 HELP = "descriptor-to-match latency per query: read / render / tensor / encode / match (median of distinct windows)"
 EPILOG = ("Without --checkpoint the network has random weights (its speed does not depend on them). --device auto measures "
@@ -26,26 +28,8 @@ EPILOG = ("Without --checkpoint the network has random weights (its speed does n
           "--warmup + --repeats complete windows.")
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive whole number (>= 1), got {value}")
-    return value
 
 
-def _count(text: str) -> int:
-    """argparse type: a whole number >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {value}")
-    return value
 
 
 def _positive_ms(text: str) -> float:
@@ -62,7 +46,7 @@ def _positive_ms(text: str) -> float:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = EPILOG
     p.add_argument("--recording", metavar="FILE", default=None, help="event file to read windows from (default: a synthetic stream)")
-    p.add_argument("--sensor-size", type=_positive_int, nargs=2, metavar=("W", "H"),
+    p.add_argument("--sensor-size", type=positive_int, nargs=2, metavar=("W", "H"),
                    help="sensor size: for a file that states none, or of the synthetic stream (default 346 260)")
     model = p.add_mutually_exclusive_group()
     model.add_argument("--checkpoint", metavar="CKPT", default=None, help="any checkpoint MegaEvent.from_checkpoint loads")
@@ -70,12 +54,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help="random-weight network of this backbone (default: %(default)s)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
                    help="auto: the CPU, plus CUDA when present (default: %(default)s)")
-    p.add_argument("--gallery", type=_positive_int, default=83_952, help="gallery rows (default: %(default)s)")
-    p.add_argument("--repeats", type=_positive_int, default=50, help="timed windows, all distinct (default: %(default)s)")
-    p.add_argument("--warmup", type=_count, default=10, help="distinct warm-up windows before them (default: %(default)s)")
+    p.add_argument("--gallery", type=positive_int, default=83_952, help="gallery rows (default: %(default)s)")
+    p.add_argument("--repeats", type=positive_int, default=50, help="timed windows, all distinct (default: %(default)s)")
+    p.add_argument("--warmup", type=count, default=10, help="distinct warm-up windows before them (default: %(default)s)")
     p.add_argument("--window-ms", type=_positive_ms, default=50.0, help="window length (default: %(default)s)")
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the reports as JSON (atomically)")
-    p.add_argument("--threads", type=_positive_int, default=None, help="torch (and faiss) CPU threads (default: torch's own)")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch (and faiss) CPU threads (default: torch's own)")
     p.add_argument("--seed", type=int, default=0, help="seed of the gallery, the synthetic stream and random weights")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -21,18 +21,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from ._args import count
+
 NAME = "train"
 HELP = "train the MegaEvent network (multi-similarity, P x K per stream) on event-frame or RGB place streams"
 
 
-def _steps(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,12 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default=None, help="tiny, vits14 or vitb14 (default: the config's preset, else tiny)")
     p.add_argument("--config", default=None, metavar="YAML", help="config file; its keys replace the preset's")
     p.add_argument("--stream", action="append", default=None, metavar="DIR", help="a generic stream (repeatable); replaces the config's streams")
-    p.add_argument("--steps", type=_steps, default=None, help="length of the schedule (optim.steps); 0 writes the untrained model")
+    p.add_argument("--steps", type=count, default=None, help="length of the schedule (optim.steps); 0 writes the untrained model")
     p.add_argument("--seed", type=int, default=None, help="seed of every draw (run.seed)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override a config key, e.g. optim.lr=1e-4 (repeatable)")
     p.add_argument("--validate", nargs=2, action="append", default=None, metavar=("REFERENCE", "QUERY"), help="validation pair, as megaevent eval --reference/--query take them (repeatable)")
     p.add_argument("--resume", default=None, metavar="auto|CKPT", help="auto: continue OUT/latest.pt when present; or a checkpoint")
-    p.add_argument("--stop-at", type=_steps, default=None, metavar="STEP", help="stop after STEP steps, writing latest.pt (the schedule still spans --steps)")
+    p.add_argument("--stop-at", type=count, default=None, metavar="STEP", help="stop after STEP steps, writing latest.pt (the schedule still spans --steps)")
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (run.device)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the resolved config (YAML) and exit")
