@@ -10,7 +10,8 @@ import pytest
 import megaevent
 from megaevent import _core
 
-MODULES = ["megaevent", "megaevent.frames", "megaevent.noise", "megaevent.events", "megaevent.transforms", "megaevent.i2e"]
+MODULES = ["megaevent", "megaevent.frames", "megaevent.noise", "megaevent.events", "megaevent.transforms", "megaevent.i2e",
+           "megaevent.retrieval", "megaevent.eval", "megaevent.train"]
 STUB = Path(megaevent.__file__).with_name("_core.pyi")
 
 

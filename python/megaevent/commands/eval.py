@@ -25,7 +25,8 @@ NAME = "eval"
 HELP = "localise event queries against a reference set: Recall@N (both conventions), predictions, figures"
 EPILOG = ("Writes OUT/predictions.csv, OUT/results.md, OUT/figures/ and, last, OUT/metrics.json (a rerun removes the old "
           "metrics.json first). Descriptors are cached under OUT/cache (or --cache), keyed by checkpoint, set and options, "
-          "so a rerun or an interrupted run does not recompute them. Under torchrun every rank describes its share.")
+          "so a rerun or an interrupted run does not recompute them. Under torchrun every rank describes its share. "
+          "Exit codes: 0 done, 1 the evaluation failed (the message names the file), 2 bad arguments or paths, 130 interrupted.")
 PROTOCOLS = ("paper", "pooled")
 TAIL_POSITIONALS = "paths"  # OUT may follow the options (see megaevent.cli)
 
