@@ -52,6 +52,7 @@ def test_demo_runs_every_stage_and_a_rerun_prints_the_same_table(tmp_path):
     (["--stream-only", "--seconds", "0.01"], "longer than the stream"),
     (["--places", "0"], "--places: must be a positive whole number"),
     (["--steps", "-3"], "--steps: must be a whole number >= 0"),
+    (["--seconds", "0.1"], "--seconds go with --stream-only"),
 ])
 def test_demo_refuses_bad_arguments_without_a_traceback(tmp_path, capsys, argv, message):
     try:

@@ -61,9 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     g = p.add_argument_group("the stream-only demo (--stream-only)")
     g.add_argument("--stream-only", action="store_true", help="only render a built-in synthetic event stream (a moving bar, 346 x 260) to PNG frames")
-    g.add_argument("--representation", default="accumulate", choices=["accumulate", "countmask"], help="frame kind (default: %(default)s)")
-    g.add_argument("--seconds", type=positive_float, default=1.0, help="stream length in seconds (default: %(default)s)")
-    g.add_argument("--window-ms", type=positive_float, default=50.0, help="window length in ms (default: %(default)s)")
+    g.add_argument("--representation", default=None, choices=["accumulate", "countmask"], help="frame kind (default: accumulate)")
+    g.add_argument("--seconds", type=positive_float, default=None, help="stream length in seconds (default: 1)")
+    g.add_argument("--window-ms", type=positive_float, default=None, help="window length in ms (default: 50)")
 
 
 def _fail(message: str, code: int = 1) -> int:
@@ -80,10 +80,12 @@ def _stream_only(args: argparse.Namespace) -> int:
     from ..frames import render_table, windows
     from ..png import encode_png, write_atomic
 
-    sensor, window = (346, 260), int(args.window_ms * 1000)
-    total_us = int(args.seconds * 1e6)
+    seconds, window_ms = args.seconds or 1.0, args.window_ms or 50.0
+    representation = args.representation or "accumulate"
+    sensor, window = (346, 260), int(window_ms * 1000)
+    total_us = int(seconds * 1e6)
     if window > total_us:
-        return _fail(f"--window-ms {args.window_ms:g} is longer than the stream (--seconds {args.seconds:g}): no frame", 2)
+        return _fail(f"--window-ms {window_ms:g} is longer than the stream (--seconds {seconds:g}): no frame", 2)
     chunk = max(window, (1_000_000 // window) * window)  # whole windows per chunk
     out = Path(args.out)
     start, frames_written, events = time.perf_counter(), 0, 0
@@ -92,11 +94,11 @@ def _stream_only(args: argparse.Namespace) -> int:
         ev = synthetic_stream(sensor, duration_us=span, seed=args.seed * 1_000_003 + k)
         events += len(ev)
         table = windows(ev, window, start_us=0, stop_us=span, keep_partial=False)
-        for frame in render_table(ev, sensor, table, args.representation):
+        for frame in render_table(ev, sensor, table, representation):
             write_atomic(out / f"{frames_written:06d}.png", encode_png(frame))
             frames_written += 1
     took = time.perf_counter() - start
-    print(f"{events:,} events -> {frames_written} {args.representation} frames in {took:.1f} s; wrote {out}/", file=sys.stderr)
+    print(f"{events:,} events -> {frames_written} {representation} frames in {took:.1f} s; wrote {out}/", file=sys.stderr)
     return 0
 
 
@@ -167,6 +169,10 @@ def _evaluate(method: str, model: Any, sets: Dict[str, Path], out: Path, args: a
 def run(args: argparse.Namespace) -> int:
     if args.stream_only:
         return _stream_only(args)
+    stray = [f"--{k.replace('_', '-')}" for k in ("seconds", "window_ms", "representation") if getattr(args, k) is not None]
+    if stray:
+        return _fail(f"{', '.join(stray)} go with --stream-only (the stream-only demo); the full demo takes --places, --steps, "
+                     "--device and --seed", 2)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _fail(f"{out}: exists and is not a directory", 2)
