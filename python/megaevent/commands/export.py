@@ -7,6 +7,8 @@
 MODEL receives ``model.safetensors`` and ``config.json`` (``MegaEvent.save``), carrying the
 input size and the training mean / std, so ``MegaEvent.from_checkpoint(MODEL)`` and
 ``megaevent eval --checkpoint MODEL`` give the descriptors the trained network gives.
+
+Exit status: 0 written, 2 a checkpoint that is missing or cannot be read, or an unwritable MODEL.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ EPILOG = ("Without --checkpoint the network has random weights (its speed does n
           "the CPU, and CUDA as well when present. The gallery (random unit descriptors of the model's width, seeded) is "
           "held twice, in the flat index and as a torch tensor for the authors' matmul + argmax; a gallery over half the "
           "available memory is refused. Every timed and warm-up window is distinct: a recording needs at least "
-          "--warmup + --repeats complete windows.")
+          "--warmup + --repeats complete windows."
+          " Exit codes: 0 measured, 1 the measurement failed, 2 bad arguments, paths or a recording too short, 130 interrupted.")
 
 
 
