@@ -159,7 +159,8 @@ class Index:
         return size
 
     def _reserve(self, n: int) -> None:
-        """Allocate the final code storage of the flat kinds once, so it never grows by copying."""
+        """Allocate the final code storage of the flat kinds once, so it never grows by copying.
+        It stays in small pages: huge pages sped a batch-1 scan a little and slowed the build more."""
         if self.kind == "ivfpq":
             return
         flat = _faiss().downcast_index(self._index.storage) if self.kind == "hnsw" else self._index
@@ -368,10 +369,12 @@ class Index:
                 raise ValueError(f"{path} is not a megaevent index file (it does not start with {_MAGIC.decode()})")
             try:
                 (size,) = struct.unpack("<Q", f.read(8))
+                if size > path.stat().st_size:
+                    raise ValueError(f"header length {size} exceeds the file")
                 h = json.loads(f.read(size).decode())
                 self = cls(h["dim"], h["kind"], name=h["name"], **h["params"])
                 self._index = faiss.read_index(faiss.PyCallbackIOReader(f.read))
-            except (struct.error, UnicodeDecodeError, KeyError, TypeError, ValueError, RuntimeError) as e:
+            except (struct.error, UnicodeDecodeError, KeyError, TypeError, ValueError, RuntimeError, MemoryError, OverflowError) as e:
                 why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
                 raise ValueError(f"index file {path} is truncated or corrupt: {why}") from None
         if (self._index.ntotal, self._index.d) != (h["ntotal"], h["dim"]):
