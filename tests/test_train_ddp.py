@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+import megaevent
+
 torch = pytest.importorskip("torch")
 pytest.importorskip("pytorch_metric_learning")
 if not torch.distributed.is_available() or not torch.distributed.is_gloo_available():
@@ -22,7 +24,8 @@ from megaevent.train import checkpoint as ckpt_io  # noqa: E402
 from megaevent.train import build_model, load_config, train  # noqa: E402
 from megaevent.train.synthetic import write_places  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+# the folder holding the megaevent this process imported (the source tree with its built _core, or site-packages)
+PACKAGE_ROOT = str(Path(megaevent.__file__).resolve().parents[1])
 OVERRIDES = ["data.places_per_batch=4", "data.image_size=84", "model.image_size=84", "data.stats_images=24",
              "data.workers=0", "model.salad.dropout=0.0", "optim.warmup=1", "run.tensorboard=false"]
 
@@ -43,7 +46,7 @@ def test_two_rank_gloo_equals_one_process(tmp_path: Path) -> None:
     write_places(places, range(8), 4, size=64)
     one = train("tiny", tmp_path / "one", streams=[places], steps=3, seed=7, device="cpu", progress=False,
                 overrides=OVERRIDES)
-    env = dict(os.environ, PYTHONPATH=str(REPO / "python") + os.pathsep + os.environ.get("PYTHONPATH", ""),
+    env = dict(os.environ, PYTHONPATH=PACKAGE_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
                OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc-per-node", "2",
            "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "-m", "megaevent", "train",

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import megaevent
+
 torch = pytest.importorskip("torch")
 pytest.importorskip("pytorch_metric_learning")
 
@@ -23,7 +25,8 @@ from megaevent.train import checkpoint as ckpt_io  # noqa: E402
 from megaevent.train.synthetic import place_views, write_places  # noqa: E402
 
 torch.set_num_threads(2)
-REPO = Path(__file__).resolve().parents[1]
+# the folder holding the megaevent this process imported (the source tree with its built _core, or site-packages)
+PACKAGE_ROOT = str(Path(megaevent.__file__).resolve().parents[1])
 # Small and quick: 4 places x 4 images a step at 84 px, dropout on so the RNG handling is exercised.
 QUICK = ["data.places_per_batch=4", "data.image_size=84", "model.image_size=84", "data.stats_images=24",
          "data.workers=0", "model.salad.dropout=0.3", "optim.warmup=2", "run.save_every=2", "run.tensorboard=false"]
@@ -111,7 +114,7 @@ def test_sigterm_writes_latest_and_resume_finishes(places: Path, tmp_path: Path)
     out = tmp_path / "run"
     args = [sys.executable, "-m", "megaevent", "train", str(out), "--preset", "tiny", "--stream", str(places),
             "--steps", "400", "--seed", "1", "--no-progress", *sum((["--set", o] for o in QUICK + ["run.save_every=1000"]), [])]
-    env = dict(os.environ, PYTHONPATH=str(REPO / "python") + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=PACKAGE_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
