@@ -275,6 +275,6 @@ def test_core_install_has_no_torch_and_readme_gives_the_cpu_build():
 def test_cli_runs_as_a_user_runs_it(tmp_path: Path, events_dir: Path):
     """The notes reach a real process's stderr (no logging set up there, no traceback)."""
     run = subprocess.run([sys.executable, "-m", "megaevent", "frames", str(events_dir / EVT3), str(tmp_path / "o"), "--window-ms", "4"],
-                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO / "python")})
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(Path(megaevent.__file__).resolve().parents[1])})
     assert run.returncode == 0, run.stderr
     assert run.stderr.count("hal_plugin_gen41_evk3 is a 1280 x 720 sensor") == 1 and "Traceback" not in run.stderr
