@@ -1,6 +1,6 @@
 """Type stubs of the Rust extension. Call it through ``megaevent.frames`` and ``megaevent.noise``."""
 
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -66,6 +66,22 @@ def noise(
     seed: int,
     first_index: int,
 ) -> npt.NDArray[np.float32]: ...
+def augment_frames(
+    frames: np.ndarray,
+    boxes: npt.NDArray[np.int64],
+    size: int,
+    mean: Sequence[float],
+    std: Sequence[float],
+    noise: Optional[Tuple[Tuple[float, float], Tuple[float, float], Tuple[float, float]]] = None,
+    seed: int = 0,
+    first_index: int = 0,
+    out: Optional[npt.NDArray[np.float32]] = None,
+) -> npt.NDArray[np.float32]:
+    """(N, H, W, 3) uint8 (or float32 in [0, 1]) frames -> (N, 3, size, size) float32: noise
+    (uint8 only, (gain, dropout, spurious) ranges, sample i from (seed, first_index + i)), then per
+    row of ``boxes`` (top, left, height, width, swap): red/blue swap, crop, torch's antialiased
+    bicubic resize, (x - mean) / std. Written into ``out`` when given."""
+    ...
 def i2e_kernel(
     images: npt.NDArray[np.uint8],
     ratio: float,
@@ -139,6 +155,15 @@ def convert_batch(
 ) -> Tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], List[Optional[str]], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """Per job: status (0 ok, 1 skipped, 2 failed, 3 cancelled), event count (-1 unknown),
     failure reason, and (N, 7) wall and CPU nanoseconds per stage of ``convert_stages()``."""
+    ...
+def convert_frames(
+    sources: Sequence[Union[str, "os.PathLike[str]"]],
+    indices: Sequence[int],
+    options: ConvertOptions,
+    workers: int = 0,
+) -> Tuple[npt.NDArray[np.uint8], List[Optional[str]]]:
+    """The frames ``convert_batch`` would write as PNG, in memory: (N, H, W, 3) uint8 for an
+    exact ``size``, image i seeded by ``indices[i]``; per image None or why it failed (zeros)."""
     ...
 def convert_stages() -> List[str]: ...
 def temp_suffix() -> str: ...

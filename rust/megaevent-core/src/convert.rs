@@ -236,33 +236,8 @@ fn convert_one(w: &mut Worker, job: &Job, o: &Options, clock: &mut Clock) -> Res
     if !o.overwrite && job.dst.exists() {
         return Ok(Outcome::Skipped);
     }
-    read_into(&job.src, &mut w.file).map_err(|e| Error::invalid(format!("cannot read: {e}")))?;
-    clock.lap(0);
-    let (full_w, full_h) = if o.draft {
-        decode_rgb_draft(&w.file, |fw, fh| draft_factor(fw, fh, o), &mut w.decoded)?
-    } else {
-        decode_rgb(&w.file, &mut w.decoded)?;
-        (w.decoded.width, w.decoded.height)
-    };
-    clock.lap(1);
-    let (sw, sh) = (w.decoded.width, w.decoded.height);
-    // The output size comes from the full image; a reduced decode only rescales the box.
-    let mut geo = Geometry::plan(full_w, full_h, o.size, o.crop)?;
-    if (sw, sh) != (full_w, full_h) {
-        let (fx, fy) = (sw as f64 / full_w as f64, sh as f64 / full_h as f64);
-        geo.left *= fx;
-        geo.box_width = (geo.box_width * fx).min(sw as f64 - geo.left);
-        geo.top *= fy;
-        geo.box_height = (geo.box_height * fy).min(sh as f64 - geo.top);
-    }
-    let rgb: &[u8] = if geo.is_identity(sw, sh) {
-        &w.decoded.data
-    } else {
-        w.resizer.resize(&w.decoded, &geo, o.filter, &mut w.resized)?;
-        &w.resized
-    };
-    let (h, wd) = (geo.height, geo.width);
-    clock.lap(2);
+    let (resized, h, wd) = load_rgb(w, &job.src, o, clock)?;
+    let rgb: &[u8] = if resized { &w.resized } else { &w.decoded.data };
     let events = match o.output {
         Output::Npz { compress } => {
             i2e::events_into(rgb, h, wd, &o.variant, o.seed, job.index, &mut w.events)?;
@@ -304,6 +279,96 @@ fn convert_one(w: &mut Worker, job: &Job, o: &Options, clock: &mut Clock) -> Res
     write_atomic(&job.dst, &w.encoded, o.fsync).map_err(|e| Error::invalid(format!("cannot write {}: {e}", job.dst.display())))?;
     clock.lap(6);
     Ok(Outcome::Ok { events })
+}
+
+/// Reads, decodes and resizes `src` into the worker's buffers: the image is `w.resized` when
+/// the first value is true, else `w.decoded` (already the output size); then its height, width.
+fn load_rgb(w: &mut Worker, src: &Path, o: &Options, clock: &mut Clock) -> Result<(bool, usize, usize)> {
+    read_into(src, &mut w.file).map_err(|e| Error::invalid(format!("cannot read: {e}")))?;
+    clock.lap(0);
+    let (full_w, full_h) = if o.draft {
+        decode_rgb_draft(&w.file, |fw, fh| draft_factor(fw, fh, o), &mut w.decoded)?
+    } else {
+        decode_rgb(&w.file, &mut w.decoded)?;
+        (w.decoded.width, w.decoded.height)
+    };
+    clock.lap(1);
+    let (sw, sh) = (w.decoded.width, w.decoded.height);
+    // The output size comes from the full image; a reduced decode only rescales the box.
+    let mut geo = Geometry::plan(full_w, full_h, o.size, o.crop)?;
+    if (sw, sh) != (full_w, full_h) {
+        let (fx, fy) = (sw as f64 / full_w as f64, sh as f64 / full_h as f64);
+        geo.left *= fx;
+        geo.box_width = (geo.box_width * fx).min(sw as f64 - geo.left);
+        geo.top *= fy;
+        geo.box_height = (geo.box_height * fy).min(sh as f64 - geo.top);
+    }
+    let resized = !geo.is_identity(sw, sh);
+    if resized {
+        w.resizer.resize(&w.decoded, &geo, o.filter, &mut w.resized)?;
+    }
+    clock.lap(2);
+    Ok((resized, geo.height, geo.width))
+}
+
+/// The frames of `sources` in memory, as [`convert_batch`] would write them as PNG (the same
+/// reading, decoding, resizing and fused I2E, image `i` seeded by `indices[i]`), stacked into
+/// `out`: `N` frames of `height` x `width` x 3 bytes, for an exact output size and an RGB
+/// representation. Parallel over the images on the current rayon pool. Per image: `Ok` with the
+/// event count, or why it failed (its frame is then zeros); an error only for bad arguments.
+pub fn frames_batch(
+    sources: &[PathBuf],
+    indices: &[u64],
+    options: &Options,
+    out: &mut [u8],
+) -> Result<Vec<std::result::Result<u64, String>>> {
+    options.validate()?;
+    let Size::Exact { width, height } = options.size else {
+        return Err(Error::invalid(format!("frames in memory need an exact output size, not {:?}", options.size)));
+    };
+    let Output::Png { representation, .. } = options.output else {
+        return Err(Error::invalid("frames in memory are RGB frames (accumulate or countmask), not npz event streams"));
+    };
+    let len = width * height * 3;
+    if sources.len() != indices.len() || sources.len().checked_mul(len) != Some(out.len()) {
+        return Err(Error::Length(format!(
+            "{} sources, {} indices and {} bytes for frames of {len}",
+            sources.len(),
+            indices.len(),
+            out.len()
+        )));
+    }
+    if sources.is_empty() {
+        return Ok(Vec::new());
+    }
+    Ok(out
+        .par_chunks_mut(len)
+        .with_max_len(1) // images differ in cost: let idle threads steal
+        .zip(sources.par_iter().zip(indices.par_iter()))
+        .map(|(frame, (src, &index))| {
+            let mut clock = Clock::new();
+            let result = with_worker(|w| {
+                let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| -> Result<u64> {
+                    let (resized, h, wd) = load_rgb(w, src, options, &mut clock)?;
+                    let rgb: &[u8] = if resized { &w.resized } else { &w.decoded.data };
+                    i2e::frame_into(rgb, h, wd, &options.variant, options.seed, index, representation, FrameMut::U8(frame))
+                }));
+                let result = match run {
+                    Ok(r) => r.map_err(|e| e.to_string()),
+                    Err(_) => {
+                        *w = Worker::default();
+                        Err("internal error (panic)".to_string())
+                    }
+                };
+                w.trim();
+                result
+            });
+            if result.is_err() {
+                frame.fill(0);
+            }
+            result
+        })
+        .collect())
 }
 
 /// The largest JPEG reduction (8, 4, 2 or 1) that still leaves at least one source pixel per
@@ -527,6 +592,33 @@ mod tests {
             }
             assert_eq!(bytes[0], bytes[1]);
         }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn frames_in_memory_are_the_frames_convert_writes() {
+        let d = tempdir("memory");
+        std::fs::write(d.join("a.jpg"), encode_jpeg(&scene(64, 48), 64, 48, 3, 90).unwrap()).unwrap();
+        std::fs::write(d.join("bad.jpg"), b"not an image").unwrap();
+        let o = options(Output::Png { representation: Representation::Accumulate { percentile: 99.0 }, level: Level::Fast });
+        let jobs =
+            [Job { src: d.join("a.jpg"), dst: d.join("a5.png"), index: 5 }, Job { src: d.join("a.jpg"), dst: d.join("a6.png"), index: 6 }];
+        assert!(convert_batch(&jobs, &o, &AtomicBool::new(false)).unwrap().iter().all(|r| matches!(r.outcome, Outcome::Ok { .. })));
+        let sources = [d.join("a.jpg"), d.join("bad.jpg"), d.join("a.jpg")];
+        let mut out = vec![1u8; 3 * 32 * 24 * 3];
+        let r = frames_batch(&sources, &[5, 0, 6], &o, &mut out).unwrap();
+        assert!(r[0].is_ok() && r[2].is_ok());
+        assert!(r[1].as_ref().unwrap_err().contains("not a JPEG or PNG"), "{:?}", r[1]);
+        let frame = 32 * 24 * 3;
+        assert!(out[frame..2 * frame].iter().all(|&v| v == 0));
+        for (k, name) in [(0, "a5.png"), (2, "a6.png")] {
+            let mut img = RgbImage::default();
+            decode_rgb(&std::fs::read(d.join(name)).unwrap(), &mut img).unwrap();
+            assert_eq!(img.data, &out[k * frame..(k + 1) * frame], "{name}");
+        }
+        assert_ne!(out[..frame], out[2 * frame..], "each index draws its own saccade");
+        assert!(frames_batch(&sources, &[5, 0], &o, &mut out).is_err());
+        assert!(frames_batch(&sources, &[5, 0, 6], &options(Output::Npz { compress: false }), &mut out).is_err());
         std::fs::remove_dir_all(&d).unwrap();
     }
 

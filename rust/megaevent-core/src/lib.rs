@@ -2,8 +2,9 @@
 //!
 //! Events in ([`column`]), fixed windows ([`window`]), per-pixel counts ([`counts`]), NumPy's
 //! percentile computed exactly ([`percentile`]), Prophesee EVT 2.0 payloads ([`evt2`]), event frames ([`render`], [`batch`]) and
-//! training noise ([`noise`]), image files ([`imaging`]) and dataset conversion ([`convert`]). No Python here: the `megaevent-py` crate only converts types.
+//! training noise ([`noise`]) and augmentation ([`augment`]), image files ([`imaging`]) and dataset conversion ([`convert`]). No Python here: the `megaevent-py` crate only converts types.
 
+pub mod augment;
 pub mod batch;
 pub mod column;
 pub mod convert;

@@ -39,34 +39,69 @@ impl NoiseParams {
     }
 }
 
-/// Noise of one `(H, W, 3)` uint8 frame into a float32 frame, with generator `rng`.
-pub fn noise_frame(frame: &[u8], params: &NoiseParams, rng: &mut Rng, out: &mut [f32]) {
-    let g = rng.range(params.gain.0, params.gain.1);
-    let d = rng.range(params.dropout.0, params.dropout.1);
-    let s = rng.range(params.spurious.0, params.spurious.1);
-    let min_event = frame.chunks_exact(3).map(|px| 255 - px[1]).filter(|&v| v > 0).min().unwrap_or(1);
-    let v = (g * min_event as f64 / 255.0).min(1.0);
-    let spurious_on = [1.0, 1.0 - v, 1.0 - v];
-    let spurious_off = [1.0 - v, 1.0 - v, 1.0];
-    for (src, dst) in frame.chunks_exact(3).zip(out.chunks_exact_mut(3)) {
-        // Two draws per pixel, always, so a pixel's fate does not shift the stream of the next.
-        let drop = rng.uniform() < d;
-        let spur = rng.next_u64();
-        let value: [f64; 3] = if (spur >> 11) as f64 * (1.0 / (1u64 << 53) as f64) < s {
-            if spur & 1 == 1 {
-                spurious_on
+/// One image's noise: its three draws and the values they give, ready for the per-pixel draws
+/// that follow them on the same generator. Split from [`noise_frame`] so that the training
+/// augmentation can noise only the rows and columns its crop keeps, drawing as the whole frame.
+pub struct FrameNoise {
+    dropout: f64,
+    spurious: f64,
+    on: [f32; 3],
+    off: [f32; 3],
+    /// `1 - g (1 - b / 255)` clamped, for every byte `b`: the gain depends on the image only.
+    gained: [f32; 256],
+}
+
+impl FrameNoise {
+    /// Draws gain, dropout and spurious rate from `rng` for `frame` (`(H, W, 3)` bytes).
+    pub fn new(frame: &[u8], params: &NoiseParams, rng: &mut Rng) -> Self {
+        let g = rng.range(params.gain.0, params.gain.1);
+        let d = rng.range(params.dropout.0, params.dropout.1);
+        let s = rng.range(params.spurious.0, params.spurious.1);
+        let min_event = frame.chunks_exact(3).map(|px| 255 - px[1]).filter(|&v| v > 0).min().unwrap_or(1);
+        let v = (g * min_event as f64 / 255.0).min(1.0);
+        let (one, low) = (1.0f32, (1.0 - v) as f32);
+        let gained = std::array::from_fn(|b| (1.0 - g * (1.0 - b as f64 / 255.0)).clamp(0.0, 1.0) as f32);
+        FrameNoise { dropout: d, spurious: s, on: [one, low, low], off: [low, low, one], gained }
+    }
+
+    /// The next `src.len() / 3` pixels of the frame: draws for every one, writes the values of
+    /// the pixels in `keep` (indices into `src`'s pixels) to `dst` (`keep.len() * 3` floats).
+    #[inline]
+    pub fn pixels(&self, rng: &mut Rng, src: &[u8], keep: std::ops::Range<usize>, dst: &mut [f32]) {
+        Self::skip(rng, keep.start);
+        for (px, out) in src[keep.start * 3..keep.end * 3].chunks_exact(3).zip(dst.chunks_exact_mut(3)) {
+            // Two draws per pixel, always, so a pixel's fate does not shift the stream of the next.
+            let drop = rng.uniform() < self.dropout;
+            let spur = rng.next_u64();
+            let value = if (spur >> 11) as f64 * (1.0 / (1u64 << 53) as f64) < self.spurious {
+                if spur & 1 == 1 {
+                    self.on
+                } else {
+                    self.off
+                }
+            } else if drop {
+                [1.0; 3]
             } else {
-                spurious_off
-            }
-        } else if drop {
-            [1.0; 3]
-        } else {
-            [0, 1, 2].map(|c| 1.0 - g * (1.0 - src[c] as f64 / 255.0))
-        };
-        for c in 0..3 {
-            dst[c] = value[c].clamp(0.0, 1.0) as f32;
+                [self.gained[px[0] as usize], self.gained[px[1] as usize], self.gained[px[2] as usize]]
+            };
+            out.copy_from_slice(&value);
+        }
+        Self::skip(rng, src.len() / 3 - keep.end);
+    }
+
+    /// Advances `rng` past `pixels` pixels without computing them.
+    #[inline]
+    pub fn skip(rng: &mut Rng, pixels: usize) {
+        for _ in 0..2 * pixels {
+            rng.next_u64();
         }
     }
+}
+
+/// Noise of one `(H, W, 3)` uint8 frame into a float32 frame, with generator `rng`.
+pub fn noise_frame(frame: &[u8], params: &NoiseParams, rng: &mut Rng, out: &mut [f32]) {
+    let noise = FrameNoise::new(frame, params, rng);
+    noise.pixels(rng, frame, 0..frame.len() / 3, out);
 }
 
 /// Noise over a batch of `n` frames of `frame_len` bytes; image `i` uses the generator of

@@ -169,6 +169,38 @@ pub fn convert_batch<'py>(
     ))
 }
 
+/// The frames `convert_batch` would write as PNG, in memory: `(N, H, W, 3)` uint8 for an exact
+/// `size`, image `i` seeded by `indices[i]`, and per image None or why it failed (its frame is
+/// then zeros).
+#[pyfunction]
+#[pyo3(signature = (sources, indices, options, workers=0))]
+pub fn convert_frames<'py>(
+    py: Python<'py>,
+    sources: Vec<PathBuf>,
+    indices: Vec<u64>,
+    options: &ConvertOptions,
+    workers: usize,
+) -> PyResult<(Bound<'py, PyUntypedArray>, Vec<Option<String>>)> {
+    let opts = options.0;
+    let Size::Exact { width, height } = opts.size else {
+        return Err(CoreError(Error::invalid("frames in memory need an exact output size (size=(width, height))")).into());
+    };
+    let len = sources
+        .len()
+        .checked_mul(width * height * 3)
+        .ok_or_else(|| CoreError(Error::Memory(format!("{} frames of {width} x {height} do not fit in memory", sources.len()))))?;
+    let mut out = vec![0u8; len];
+    let pool = if workers == 0 { None } else { Some(threads::sized(workers).map_err(CoreError)?) };
+    let results = threads::detach(py, || match &pool {
+        Some(p) => p.install(|| convert::frames_batch(&sources, &indices, &opts, &mut out)),
+        None => convert::frames_batch(&sources, &indices, &opts, &mut out),
+    })
+    .map_err(CoreError)?;
+    let reasons = results.into_iter().map(|r| r.err()).collect();
+    let frames = PyArray1::from_vec(py, out).reshape([sources.len(), height, width, 3])?.into_any().cast_into::<PyUntypedArray>()?;
+    Ok((frames, reasons))
+}
+
 /// Stage names of the timing columns.
 #[pyfunction]
 pub fn convert_stages() -> Vec<&'static str> {

@@ -84,9 +84,9 @@ fn empty_array<'py, T: Element>(py: Python<'py>, shape: &[usize]) -> PyResult<Bo
     let mut dims = shape.iter().map(|&d| d as npy_intp).collect::<Vec<_>>();
     // SAFETY: the arguments are those `PyArray::new` passes (a type, a new reference to a dtype
     // that NumPy steals, `dims.len()` dimensions); a null result carries NumPy's exception.
-    // No element is read before it is written: `filled_array`'s `fill` is `render_to`, which
-    // writes every element (tested in the core crate), and on an error the array is dropped
-    // unread; T is a plain number, so dropping it unwritten is sound.
+    // No element is read before it is written: every `fill` given to `filled_array` writes
+    // every element (`render_to` and `augment_batch`, tested in the core crate), and on an error
+    // the array is dropped unread; T is a plain number, so dropping it unwritten is sound.
     unsafe {
         let ptr = PY_ARRAY_API.PyArray_NewFromDescr(
             py,

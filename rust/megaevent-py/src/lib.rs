@@ -1,6 +1,7 @@
 //! `megaevent._core`: a thin pyo3 layer over `megaevent-core`. It converts types, releases the
 //! GIL around every kernel and maps the core's error enum to Python exceptions; nothing else.
 
+mod augment;
 mod columns;
 mod convert;
 mod error;
@@ -19,6 +20,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(frames::render_frame, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_table, m)?)?;
     m.add_function(wrap_pyfunction!(frames::noise, m)?)?;
+    m.add_function(wrap_pyfunction!(augment::augment_frames, m)?)?;
     m.add_function(wrap_pyfunction!(frames::first_unsorted, m)?)?;
     m.add_function(wrap_pyfunction!(frames::search_sorted, m)?)?;
     m.add_function(wrap_pyfunction!(i2e::i2e_kernel, m)?)?;
@@ -29,6 +31,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<convert::CancelFlag>()?;
     m.add_class::<convert::ConvertOptions>()?;
     m.add_function(wrap_pyfunction!(convert::convert_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(convert::convert_frames, m)?)?;
     m.add_function(wrap_pyfunction!(convert::convert_stages, m)?)?;
     m.add_function(wrap_pyfunction!(convert::temp_suffix, m)?)?;
     m.add_function(wrap_pyfunction!(convert::temp_stem, m)?)?;
