@@ -57,22 +57,37 @@ def load_draw(stream: Stream, sampler: PKSampler, step: int, rank: int, world: i
     files = draw.files.reshape(-1)
     k = draw.files.shape[1]
     replaced: List[str] = []
-    decoded: List[Any] = list(_pool().map(lambda f: _try_read(stream, int(f)), files))  # decoding releases the GIL
-    slot0 = draw.first_sample & ((1 << 20) - 1)
+    first = draw.first_sample
+    if stream.input == "rgb":  # one Rust call reads, decodes, resizes and converts the whole draw
+        got, why = stream.rgb_frames(files, range(first, first + len(files)), seed)
+        frames: List[Any] = [LoadError(w) if w else got[j] for j, w in enumerate(why)]
+
+        def again(f: int, j: int) -> Any:
+            try:
+                return stream.load(f, first + j, seed)
+            except LoadError as exc:
+                return exc
+    else:
+        frames = list(_pool().map(lambda f: _try_read(stream, int(f)), files))  # decoding releases the GIL
+
+        def again(f: int, j: int) -> Any:
+            return _try_read(stream, f)
+    slot0 = first & ((1 << 20) - 1)
     for j in range(len(files)):
         place, tried, errors = int(draw.places[j // k]), [int(files[j])], []
-        while isinstance(decoded[j], LoadError):
-            errors.append(str(decoded[j]))
+        while isinstance(frames[j], LoadError):
+            errors.append(str(frames[j]))
             nxt = sampler.replacement(step, place, slot0 + j, len(errors), tried) if len(errors) <= max_tries else -1
             if nxt < 0:
                 raise LoadError(f"stream {stream.name}, place {stream.place_names[place]}: {len(errors)} images "
                                 "failed: " + "; ".join(errors))
-            replaced.append(f"{decoded[j]} -> {stream.files[nxt]}")
+            replaced.append(f"{frames[j]} -> {stream.files[nxt]}")
             tried.append(nxt)
-            decoded[j] = _try_read(stream, nxt)
-    frames = stream.to_frames(decoded, draw.first_sample, seed)
+            frames[j] = again(nxt, j)
+    if stream.input != "rgb":
+        frames = stream.to_frames(frames, first, seed)
     labels = draw.stream * PLACE_OFFSET + np.repeat(draw.places, k)
-    return {"frames": frames, "labels": labels, "first_sample": draw.first_sample, "replaced": replaced}
+    return {"frames": frames, "labels": labels, "first_sample": first, "replaced": replaced}
 
 
 class StepBatches(torch.utils.data.Dataset):

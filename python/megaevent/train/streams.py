@@ -25,6 +25,7 @@ the released recipe are in :mod:`megaevent.train.datasets`.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import logging
 import math
@@ -36,6 +37,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .. import _core, frames, i2e
+from .._numbers import seeds
 from ..convert import IMAGE_SUFFIXES
 from .config import ConfigError, StreamConfig
 
@@ -107,9 +109,33 @@ class Stream:
         batch = np.stack(decoded)
         return list(i2e.to_frames(batch, "accumulate", self.variant, seed=seed, first_index=first_sample))
 
+    def rgb_frames(self, indices: Sequence[int], samples: Sequence[int], seed: int) -> Tuple[np.ndarray, List[Optional[str]]]:
+        """``rgb`` input: the frames of files ``indices`` for draws ``samples``, ``(N, S, S, 3)``
+        uint8, in one Rust call parallel over the images (read, decode, bicubic resize to
+        ``frame_size``, I2E, accumulate: what :meth:`read` then :meth:`to_frames` give, without
+        the GIL); per file None, or why it could not be read (its frame is then zeros)."""
+        samples = [int(v) for v in samples]
+        seed, _ = seeds(seed, min(samples, default=0), max(samples, default=0) - min(samples, default=0) + 1)
+        options = _rgb_options(self.variant, self.frame_size, self.percentile, seed)
+        frames, reasons = _core.convert_frames([self.path(int(i)) for i in indices], samples, options)
+        return frames, [None if r is None else f"{self.path(int(i))}: {r}" for i, r in zip(indices, reasons)]
+
     def load(self, index: int, sample: int, seed: int) -> np.ndarray:
         """One frame of file ``index`` for draw ``sample``; LoadError when unreadable."""
+        if self.input == "rgb":
+            frames, reasons = self.rgb_frames([index], [sample], seed)
+            if reasons[0] is not None:
+                raise LoadError(reasons[0])
+            return frames[0]
         return self.to_frames([self.read(index)], sample, seed)[0]
+
+
+@functools.lru_cache(maxsize=16)
+def _rgb_options(variant: str, size: int, percentile: float, seed: int) -> "_core.ConvertOptions":
+    name, ratio, training, saccade_ms, steps, radius, c = i2e._variant_args(i2e._variant(variant))
+    return _core.ConvertOptions(size=(size, size), filter="bicubic", variant=name, ratio=ratio, training=training,
+                                saccade_ms=saccade_ms, steps=steps, radius=radius, c=c, seed=seed, output="png",
+                                representation="accumulate", percentile=percentile)
 
 
 def _render_npz(path: Path, percentile: float) -> np.ndarray:
