@@ -27,7 +27,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..noise import inject_noise
+from .. import _core
+from .._numbers import seeds
+from ..noise import PRESETS, inject_noise
 from ..png import write_atomic
 from .config import AugmentConfig
 from .streams import LoadError, Stream
@@ -66,12 +68,19 @@ def resize(x: torch.Tensor, size: int) -> torch.Tensor:
 
 
 class Augment:
-    """uint8 accumulate frames of consecutive samples -> the normalised ``(N, 3, S, S)`` batch."""
+    """uint8 accumulate frames of consecutive samples -> the normalised ``(N, 3, S, S)`` batch.
+
+    The swap and crop of each sample are drawn here (torchvision's sampling, per-sample
+    generators); the pixel work runs in one Rust call per batch (``_core.augment_frames``):
+    noise, swap, crop and antialiased bicubic resize, normalisation, parallel over samples.
+    """
 
     def __init__(self, cfg: AugmentConfig, size: int, mean: Sequence[float], std: Sequence[float], seed: int) -> None:
         self.cfg, self.size, self.seed = cfg, int(size), int(seed)
         self.mean = torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1)
         self.std = torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1)
+        self._mean = [float(v) for v in self.mean.view(-1)]
+        self._std = [float(v) for v in self.std.view(-1)]
 
     def noise(self, frames: List[np.ndarray], first_sample: int) -> List[np.ndarray]:
         if self.cfg.noise is None:
@@ -80,16 +89,41 @@ class Augment:
             return list(inject_noise(np.stack(frames), self.cfg.noise, self.seed, first_index=first_sample))
         return [inject_noise(f, self.cfg.noise, self.seed, first_index=first_sample + i) for i, f in enumerate(frames)]
 
-    def __call__(self, frames: List[np.ndarray], first_sample: int) -> torch.Tensor:
-        out = torch.empty((len(frames), 3, self.size, self.size), dtype=torch.float32)
-        for i, x in enumerate(self.noise(frames, first_sample)):
+    def boxes(self, shapes: Sequence[Tuple[int, ...]], first_sample: int) -> np.ndarray:
+        """``(N, 5)`` rows of (top, left, height, width, swap), sample ``i`` from the generator of
+        ``(seed, first_sample + i, 0xA06)``: the swap draw, then the crop's."""
+        rows = np.empty((len(shapes), 5), np.int64)
+        for i, shape in enumerate(shapes):
             rng = np.random.default_rng([self.seed, first_sample + i, _AUG_KEY])
-            if rng.random() < self.cfg.swap_p:
-                x = x[..., ::-1]
-            top, left, h, w = crop_box(rng, x.shape[0], x.shape[1], self.cfg.crop_scale, self.cfg.crop_ratio)
-            crop = torch.from_numpy(np.ascontiguousarray(x[top:top + h, left:left + w])).permute(2, 0, 1)[None]
-            out[i] = resize(crop, self.size)[0]
-        return out.sub_(self.mean).div_(self.std)
+            swap = rng.random() < self.cfg.swap_p
+            rows[i, :4] = crop_box(rng, shape[0], shape[1], self.cfg.crop_scale, self.cfg.crop_ratio)
+            rows[i, 4] = swap
+        return rows
+
+    def __call__(self, frames: List[np.ndarray], first_sample: int) -> torch.Tensor:
+        for f in frames:
+            if not (isinstance(f, np.ndarray) and f.dtype == np.uint8 and f.ndim == 3 and f.shape[2] == 3):
+                raise ValueError(f"augmentation needs (H, W, 3) uint8 frames, got {getattr(f, 'dtype', type(f))} "
+                                 f"{getattr(f, 'shape', '')}")
+        out = np.empty((len(frames), 3, self.size, self.size), dtype=np.float32)
+        if not frames:
+            return torch.from_numpy(out)
+        boxes = self.boxes([f.shape for f in frames], first_sample)
+        p = None if self.cfg.noise is None else _noise_ranges(self.cfg.noise)
+        seeds(self.seed, first_sample, len(frames))
+        if len({f.shape for f in frames}) == 1:
+            _core.augment_frames(np.stack(frames), boxes, self.size, self._mean, self._std, p, self.seed,
+                                 first_sample, out)
+        else:  # frames of several sizes: one call each, each keeping its sample index
+            for i, f in enumerate(frames):
+                _core.augment_frames(np.ascontiguousarray(f)[None], boxes[i:i + 1], self.size, self._mean, self._std,
+                                     p, self.seed, first_sample + i, out[i:i + 1])
+        return torch.from_numpy(out)
+
+
+def _noise_ranges(noise) -> Tuple[Tuple[float, float], ...]:
+    p = PRESETS[noise] if isinstance(noise, str) else noise
+    return tuple((float(lo), float(hi)) for lo, hi in (p.gain, p.dropout, p.spurious))
 
 
 # ---------------------------------------------------------------------------- dataset statistics
