@@ -4,13 +4,18 @@
     python benches/bench_train.py [--quick] [--json out.json]
 
 (a) per core (one thread everywhere): 224 x 224 accumulate PNG frames -> the training batch.
-    Ours: Rust PNG decode, Rust noise (v8), swap, RandomResizedCrop (bicubic, antialias) and
-    Normalize (:class:`megaevent.train.Augment`). The authors': PIL decode, ToTensor (torchvision
-    when installed, else the same in plain torch), their noise written in torch, swap,
-    RandomResizedCrop (torchvision when installed, else ``F.interpolate``), Normalize. Same frames,
-    interleaved repeats, best of each; the ratio is printed.
-(b) the on-the-fly I2E stream from 640 x 480 JPEGs on every core: decode, bicubic resize to 224,
-    saccade I2E, accumulate, then the augmentation, through :func:`megaevent.train.load_draw`.
+    Ours: Rust PNG decode, then one Rust call for noise (v8), swap, RandomResizedCrop (bicubic,
+    antialias) and Normalize (:class:`megaevent.train.Augment`). Peers: the authors' (PIL decode,
+    ToTensor (torchvision when installed, else the same in plain torch), their noise written in
+    torch, swap, RandomResizedCrop (torchvision when installed, else ``F.interpolate``),
+    Normalize), and our previous pipeline (Rust noise, then the crop and resize in torch, sample
+    by sample). Same frames, interleaved repeats in random order; medians, and the median of the
+    per-repeat ratios.
+(b) the on-the-fly I2E stream from 640 x 480 JPEGs on every core: read, decode, bicubic resize to
+    224, saccade I2E, accumulate (:func:`megaevent.train.load_draw`, one Rust call per draw),
+    then with the augmentation; the peer is the previous path (a Python thread pool decoding and
+    resizing image by image, then one I2E call). Where the time goes: the CPU time per stage of
+    the same conversion on one thread (``convert_batch``'s timings).
 (c) seconds per step of the ``tiny`` preset on the CPU (P 16 x K 4, one stream, data excluded).
 Not a test: shared machines are noisy; the figures go in notes.
 """
@@ -29,15 +34,18 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
-from bench_frames import fastest, interleaved_runs  # noqa: E402
+from bench_frames import interleaved_runs  # noqa: E402
 
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
 from megaevent import _core, i2e  # noqa: E402
+from megaevent.noise import inject_noise  # noqa: E402
 from megaevent.noise import PRESETS  # noqa: E402
 from megaevent.samples import scene  # noqa: E402
-from megaevent.train import Augment, PKSampler, StreamConfig, load_draw, open_stream, preset  # noqa: E402
+from megaevent.train import Augment, PKSampler, StreamConfig, crop_box, load_draw, open_stream, preset  # noqa: E402
+from megaevent.train.augment import resize  # noqa: E402
+from megaevent.train.batches import _pool  # noqa: E402
 from megaevent.train.loop import Trainer, resolve  # noqa: E402
 from megaevent.train.synthetic import write_places  # noqa: E402
 
@@ -98,6 +106,34 @@ def our_pipeline(paths, size: int):
     return run
 
 
+def previous_pipeline(paths, size: int):
+    """Our pipeline before the fused kernel: Rust decode and noise, then swap, crop and resize in
+    torch sample by sample, then Normalize."""
+    aug = Augment(preset("vits14").augment, size, MEAN, STD, seed=0)
+
+    def run():
+        frames = [_core.decode_image(Path(p).read_bytes()) for p in paths]
+        out = torch.empty((len(frames), 3, size, size), dtype=torch.float32)
+        for i, x in enumerate(inject_noise(np.stack(frames), aug.cfg.noise, aug.seed)):
+            rng = np.random.default_rng([aug.seed, i, 0xA06])
+            if rng.random() < aug.cfg.swap_p:
+                x = x[..., ::-1]
+            top, left, h, w = crop_box(rng, x.shape[0], x.shape[1], aug.cfg.crop_scale, aug.cfg.crop_ratio)
+            crop = torch.from_numpy(np.ascontiguousarray(x[top:top + h, left:left + w])).permute(2, 0, 1)[None]
+            out[i] = resize(crop, size)[0]
+        return out.sub_(aug.mean).div_(aug.std)
+    return run
+
+
+def medians(runs, images: int) -> dict:
+    return {k: images / float(np.median(v)) for k, v in runs.items()}
+
+
+def ratio(runs, ours: str, peer: str) -> float:
+    """Median over repeats of peer time / our time (both ran moments apart)."""
+    return float(np.median(np.array(runs[peer]) / np.array(runs[ours])))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -125,10 +161,11 @@ def main() -> None:
             sys.exit(res.stderr)
         per = json.loads(res.stdout.strip().splitlines()[-1])
         results["pipeline_per_core"] = per
-        print(f"(a) data pipeline, one core, {n} frames of 224 x 224 -> 224 (best of {repeat}, interleaved)")
-        for k in ("ours", "theirs"):
-            print(f"  {k:<8} {per[k]:8.0f} images/s")
-        print(f"  ratio    {per['ours'] / per['theirs']:8.1f}x   (torchvision: {per['torchvision']})")
+        print(f"(a) data pipeline, one core, {n} frames of 224 x 224 -> 224 (median of {repeat}, interleaved)")
+        for k in ("ours", "previous", "theirs"):
+            print(f"  {k:<9} {per[k]:8.0f} images/s")
+        print(f"  ratio     {per['ratio']:8.1f}x ours vs theirs (median per repeat; previous: {per['ratio_previous']:.1f}x; "
+              f"torchvision: {per['torchvision']})")
         # (b) the on-the-fly I2E stream from 640 x 480 JPEGs, every core
         torch.set_num_threads(os.cpu_count() or 1)
         jpegs = tmp / "jpegs"
@@ -140,22 +177,52 @@ def main() -> None:
         s = open_stream(StreamConfig(path=str(jpegs), input="rgb", frame_size=224), 0, min_images=4)
         sampler = PKSampler(s, 0, 16, 4, seed=0)
         aug = Augment(preset("vits14").augment, 224, MEAN, STD, seed=0)
+        step = [0]
 
-        def stream_batch(step=[0]):
-            d = load_draw(s, sampler, step[0], 0, 1, seed=0, max_tries=4)
-            step[0] += 1
-            return aug(d["frames"], d["first_sample"])
-
-        def stream_frames(step=[0]):
+        def stream_frames():
             step[0] += 1
             return load_draw(s, sampler, step[0], 0, 1, seed=0, max_tries=4)
 
-        runs, _ = interleaved_runs({"i2e": stream_frames, "i2e+augment": stream_batch}, repeat)
-        best = fastest(runs)
-        results["i2e_stream"] = {k: 64 / v for k, v in best.items()}
-        print(f"(b) on-the-fly I2E stream, 640 x 480 JPEG -> 224 saccade frames, {os.cpu_count()} cores")
-        for k, v in results["i2e_stream"].items():
-            print(f"  {k:<12} {v:8.0f} images/s")
+        def stream_batch():
+            d = stream_frames()
+            return aug(d["frames"], d["first_sample"])
+
+        def previous_frames():
+            step[0] += 1
+            draw = sampler.draw(step[0], 0, 1)
+            decoded = list(_pool().map(lambda f: s.read(int(f)), draw.files.reshape(-1)))
+            return s.to_frames(decoded, draw.first_sample, 0)
+
+        runs, _ = interleaved_runs({"i2e": stream_frames, "i2e+augment": stream_batch, "previous i2e": previous_frames},
+                                   repeat)
+        results["i2e_stream"] = medians(runs, 64)
+        results["i2e_stream"]["ratio_previous"] = ratio(runs, "i2e", "previous i2e")
+        print(f"(b) on-the-fly I2E stream, 640 x 480 JPEG -> 224 saccade frames, {os.cpu_count()} cores "
+              f"(median of {repeat}, interleaved)")
+        for k in ("i2e", "i2e+augment", "previous i2e"):
+            print(f"  {k:<13} {results['i2e_stream'][k]:8.0f} images/s")
+        print(f"  ratio         {results['i2e_stream']['ratio_previous']:8.1f}x i2e vs previous i2e (median per repeat)")
+        # CPU time of the whole process (every thread) per image: unlike wall time, it does not
+        # grow when other processes take the cores, so it says what idle cores would give.
+        for name, fn in (("i2e", stream_frames), ("previous i2e", previous_frames)):
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            for _ in range(repeat):
+                fn()
+            cpu_ms = (time.process_time() - cpu0) / (64 * repeat) * 1e3
+            results["i2e_stream"][f"{name} cpu_ms"] = cpu_ms
+            print(f"  {name:<13} {cpu_ms:8.2f} ms CPU per image: {1e3 / cpu_ms * (os.cpu_count() or 1):.0f} images/s "
+                  f"on {os.cpu_count()} idle cores (wall {64 * repeat / (time.perf_counter() - wall0):.0f} images/s now)")
+        files = [s.path(i) for i in range(len(s.files))]
+        opts = _core.ConvertOptions(size=(224, 224), variant="saccade", output="png", png_compression="fast", overwrite=True)
+        _core.convert_batch(files, [tmp / "cpu" / f"{i}.png" for i in range(len(files))], list(range(len(files))), opts, workers=1)
+        cpu = _core.convert_batch(files, [tmp / "cpu" / f"{i}.png" for i in range(len(files))], list(range(len(files))),
+                                  opts, workers=1)[4]
+        stages = {k: float(np.median(cpu[:, j])) / 1e6 for j, k in enumerate(_core.convert_stages())}
+        results["i2e_stage_cpu_ms"] = stages
+        busy = sum(stages[k] for k in ("read", "decode", "resize", "i2e"))
+        print(f"  CPU per image, one thread: read {stages['read']:.2f} ms, decode {stages['decode']:.2f}, resize "
+              f"{stages['resize']:.2f}, I2E + frame {stages['i2e']:.2f} = {busy:.2f} ms: at most "
+              f"{1e3 / busy * (os.cpu_count() or 1):.0f} images/s on {os.cpu_count()} idle cores")
         # (c) tiny step
         write_places(tmp / "places", range(20), 4, size=128)
         cfg = resolve("tiny", streams=[tmp / "places"], steps=100, seed=0, overrides=["data.workers=0", "run.tensorboard=false"])
@@ -191,9 +258,10 @@ def per_core(paths, repeat: int) -> dict:
         tv = True
     except ImportError:
         tv = False
-    runs, _ = interleaved_runs({"ours": our_pipeline(paths, 224), "theirs": their_pipeline(paths, 224)}, repeat)
-    best = fastest(runs)
-    return {"ours": len(paths) / best["ours"], "theirs": len(paths) / best["theirs"], "torchvision": tv}
+    runs, _ = interleaved_runs({"ours": our_pipeline(paths, 224), "previous": previous_pipeline(paths, 224),
+                                "theirs": their_pipeline(paths, 224)}, repeat)
+    return {**medians(runs, len(paths)), "ratio": ratio(runs, "ours", "theirs"),
+            "ratio_previous": ratio(runs, "previous", "theirs"), "torchvision": tv}
 
 
 if __name__ == "__main__":

@@ -32,7 +32,8 @@ pub struct Noise {
 pub enum Frames<'a> {
     /// Accumulate frames as bytes: noised first when `noise` is set, else `x / 255`.
     U8 { pixels: &'a [u8], noise: Option<Noise> },
-    /// Frames in `[0, 1]` already (noised by the caller, say).
+    /// Frames in `[0, 1]` already (noised by the caller, say). Finite values only: the
+    /// horizontal pass multiplies pixels next to a window by zero weights.
     F32(&'a [f32]),
 }
 
@@ -62,6 +63,12 @@ struct Taps {
     len: Vec<usize>,
     weights: Vec<f32>,
     max: usize,
+    /// The same taps, every output over `pad` inputs from `padded_start` (zero weights fill the
+    /// rest): a loop of one trip count per sample, where a count varying with the output
+    /// mispredicts its exit. Adding zero times a pixel in [0, 1] leaves every sum as it is.
+    pad: usize,
+    padded_start: Vec<usize>,
+    padded: Vec<f32>,
 }
 
 /// Keys' cubic with a = -0.5, as torch's antialiased bicubic and Pillow's `BICUBIC` use it.
@@ -107,13 +114,25 @@ impl Taps {
             self.start.push(lo);
             self.len.push(n);
         }
+        self.pad = self.max.min(input);
+        self.padded_start.clear();
+        self.padded.clear();
+        self.padded.resize(output * self.pad, 0.0);
+        for i in 0..output {
+            let (lo, n) = (self.start[i], self.len[i]);
+            let at = lo.min(input - self.pad);
+            let row = &mut self.padded[i * self.pad..(i + 1) * self.pad];
+            row[lo - at..lo - at + n].copy_from_slice(&self.weights[i * self.max..i * self.max + n]);
+            self.padded_start.push(at);
+        }
     }
 }
 
 /// Reused buffers of one thread.
 #[derive(Default)]
 struct Scratch {
-    row: Vec<f32>,
+    /// One crop row, a pixel per 16 bytes: the horizontal pass loads a pixel at a time.
+    row: Vec<[f32; 4]>,
     /// The horizontally resampled crop, planar `(3, h, S)`.
     rows: Vec<f32>,
     x: Taps,
@@ -220,37 +239,47 @@ fn sample(sc: &mut Scratch, mut src: Source, width: usize, b: &CropBox, spec: &S
     let (h, w) = (b.height, b.width);
     sc.x.plan(w, s);
     sc.y.plan(h, s);
-    sc.row.resize(w * 3, 0.0);
+    sc.row.resize(w, [0.0; 4]);
     sc.rows.resize(3 * h * s, 0.0);
     let bytes_to_unit: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
     let span = |r: usize| ((b.top + r) * width + b.left) * 3..((b.top + r) * width + b.left + w) * 3;
     for r in 0..h {
-        let row: &[f32] = match &mut src {
+        let row = &mut sc.row;
+        match &mut src {
             Source::Noised(frame, fx, rng) => {
                 let line = &frame[(b.top + r) * width * 3..(b.top + r + 1) * width * 3];
-                fx.pixels(rng, line, b.left..b.left + w, &mut sc.row);
-                &sc.row
+                fx.pixels_with(rng, line, b.left..b.left + w, |j, v| row[j] = v);
             }
             Source::Bytes(frame) => {
-                for (o, &v) in sc.row.iter_mut().zip(&frame[span(r)]) {
-                    *o = bytes_to_unit[v as usize];
+                for (o, px) in row.iter_mut().zip(frame[span(r)].chunks_exact(3)) {
+                    *o = [bytes_to_unit[px[0] as usize], bytes_to_unit[px[1] as usize], bytes_to_unit[px[2] as usize], 0.0];
                 }
-                &sc.row
             }
-            Source::Floats(frame) => &frame[span(r)],
-        };
-        horizontal(&sc.x, row, r, h, s, &mut sc.rows);
+            Source::Floats(frame) => {
+                for (o, px) in row.iter_mut().zip(frame[span(r)].chunks_exact(3)) {
+                    *o = [px[0], px[1], px[2], 0.0];
+                }
+            }
+        }
+        horizontal(&sc.x, &sc.row, r, h, s, &mut sc.rows);
     }
     for c in 0..3 {
         // The swap exchanges red and blue before the normalisation, which is per output channel.
         let oc = if b.swap { 2 - c } else { c };
-        let (mean, std) = (spec.mean[oc], spec.std[oc]);
         let plane = &sc.rows[c * h * s..(c + 1) * h * s];
-        for (y, line) in dst[oc * s * s..(oc + 1) * s * s].chunks_exact_mut(s).enumerate() {
-            let (lo, n) = (sc.y.start[y], sc.y.len[y]);
-            let weights = &sc.y.weights[y * sc.y.max..y * sc.y.max + n];
+        vertical(&sc.y, plane, s, spec.mean[oc], spec.std[oc], &mut dst[oc * s * s..(oc + 1) * s * s]);
+    }
+}
+
+/// The planar `(h, s)` rows resampled to `(s, s)` and normalised, into `out`; built for AVX2
+/// too where the CPU has it (element-wise multiplies and adds: the same bits either way).
+fn vertical(y: &Taps, plane: &[f32], s: usize, mean: f32, std: f32, out: &mut [f32]) {
+    #[inline(always)]
+    fn imp(y: &Taps, plane: &[f32], s: usize, mean: f32, std: f32, out: &mut [f32]) {
+        for (i, line) in out.chunks_exact_mut(s).enumerate() {
+            let (lo, n) = (y.start[i], y.len[i]);
             line.fill(0.0);
-            for (k, &wk) in weights.iter().enumerate() {
+            for (k, &wk) in y.weights[i * y.max..i * y.max + n].iter().enumerate() {
                 for (o, &v) in line.iter_mut().zip(&plane[(lo + k) * s..(lo + k + 1) * s]) {
                     *o += wk * v;
                 }
@@ -260,26 +289,65 @@ fn sample(sc: &mut Scratch, mut src: Source, width: usize, b: &CropBox, spec: &S
             }
         }
     }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(y: &Taps, plane: &[f32], s: usize, mean: f32, std: f32, out: &mut [f32]) {
+            imp(y, plane, s, mean, std, out)
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { avx2(y, plane, s, mean, std, out) };
+        }
+    }
+    imp(y, plane, s, mean, std, out)
 }
 
-/// Row `r` of `h` (interleaved RGB) resampled to `s` samples into the planar `rows`.
+/// Row `r` of `h` resampled to `s` samples into the planar `rows`.
 #[inline]
-fn horizontal(x: &Taps, row: &[f32], r: usize, h: usize, s: usize, rows: &mut [f32]) {
+fn horizontal(x: &Taps, row: &[[f32; 4]], r: usize, h: usize, s: usize, rows: &mut [f32]) {
     let (p0, rest) = rows.split_at_mut(h * s);
     let (p1, p2) = rest.split_at_mut(h * s);
     let (o0, o1, o2) = (&mut p0[r * s..(r + 1) * s], &mut p1[r * s..(r + 1) * s], &mut p2[r * s..(r + 1) * s]);
+    let pad = x.pad;
     for i in 0..s {
-        let (lo, n) = (x.start[i], x.len[i]);
-        let weights = &x.weights[i * x.max..i * x.max + n];
-        let (mut a0, mut a1, mut a2) = (0f32, 0f32, 0f32);
-        for (px, &wk) in row[lo * 3..(lo + n) * 3].chunks_exact(3).zip(weights) {
-            a0 += wk * px[0];
-            a1 += wk * px[1];
-            a2 += wk * px[2];
+        let lo = x.padded_start[i];
+        let acc = taps(&row[lo..lo + pad], &x.padded[i * pad..(i + 1) * pad]);
+        o0[i] = acc[0];
+        o1[i] = acc[1];
+        o2[i] = acc[2];
+    }
+}
+
+/// `sum_k weights[k] * pixels[k]`, lane by lane, in order from `k = 0`. Left to itself the
+/// compiler works channel by channel; on x86_64 a pixel is one SSE vector instead (SSE is part
+/// of the baseline). Both multiply then add each lane in the same order: the same bits.
+#[inline(always)]
+fn taps(pixels: &[[f32; 4]], weights: &[f32]) -> [f32; 4] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_add_ps, _mm_loadu_ps, _mm_mul_ps, _mm_set1_ps, _mm_setzero_ps, _mm_storeu_ps};
+        let mut out = [0f32; 4];
+        // SAFETY: SSE is always available on x86_64; each load and the store cover one whole
+        // `[f32; 4]`.
+        unsafe {
+            let mut acc = _mm_setzero_ps();
+            for (px, &wk) in pixels.iter().zip(weights) {
+                acc = _mm_add_ps(acc, _mm_mul_ps(_mm_set1_ps(wk), _mm_loadu_ps(px.as_ptr())));
+            }
+            _mm_storeu_ps(out.as_mut_ptr(), acc);
         }
-        o0[i] = a0;
-        o1[i] = a1;
-        o2[i] = a2;
+        out
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut acc = [0f32; 4];
+        for (px, &wk) in pixels.iter().zip(weights) {
+            for c in 0..4 {
+                acc[c] += wk * px[c];
+            }
+        }
+        acc
     }
 }
 

@@ -43,10 +43,12 @@ impl NoiseParams {
 /// that follow them on the same generator. Split from [`noise_frame`] so that the training
 /// augmentation can noise only the rows and columns its crop keeps, drawing as the whole frame.
 pub struct FrameNoise {
-    dropout: f64,
-    spurious: f64,
-    on: [f32; 3],
-    off: [f32; 3],
+    /// `uniform() < d` is `next_u64() >> 11 < ceil(d 2^53)`: the uniform is `k 2^-53` exactly,
+    /// so the comparison can stay in integers (and out of unpredictable branches).
+    drop_below: u64,
+    spurious_below: u64,
+    on: [f32; 4],
+    off: [f32; 4],
     /// `1 - g (1 - b / 255)` clamped, for every byte `b`: the gain depends on the image only.
     gained: [f32; 256],
 }
@@ -61,32 +63,44 @@ impl FrameNoise {
         let v = (g * min_event as f64 / 255.0).min(1.0);
         let (one, low) = (1.0f32, (1.0 - v) as f32);
         let gained = std::array::from_fn(|b| (1.0 - g * (1.0 - b as f64 / 255.0)).clamp(0.0, 1.0) as f32);
-        FrameNoise { dropout: d, spurious: s, on: [one, low, low], off: [low, low, one], gained }
+        // d and s lie in [0, 1] (validated ranges), so the thresholds are at most 2^53.
+        let below = |p: f64| (p * (1u64 << 53) as f64).ceil() as u64;
+        FrameNoise { drop_below: below(d), spurious_below: below(s), on: [one, low, low, 0.0], off: [low, low, one, 0.0], gained }
     }
 
-    /// The next `src.len() / 3` pixels of the frame: draws for every one, writes the values of
-    /// the pixels in `keep` (indices into `src`'s pixels) to `dst` (`keep.len() * 3` floats).
+    /// The next pixels of the frame, `src.len() / 3` of them: draws for every one, and gives
+    /// `put(j, [r, g, b, 0])` for each pixel `keep.start + j` of `keep`.
     #[inline]
-    pub fn pixels(&self, rng: &mut Rng, src: &[u8], keep: std::ops::Range<usize>, dst: &mut [f32]) {
+    pub fn pixels_with(&self, rng: &mut Rng, src: &[u8], keep: std::ops::Range<usize>, mut put: impl FnMut(usize, [f32; 4])) {
         Self::skip(rng, keep.start);
-        for (px, out) in src[keep.start * 3..keep.end * 3].chunks_exact(3).zip(dst.chunks_exact_mut(3)) {
+        let white = 1.0f32.to_bits();
+        for (j, px) in src[keep.start * 3..keep.end * 3].chunks_exact(3).enumerate() {
             // Two draws per pixel, always, so a pixel's fate does not shift the stream of the next.
-            let drop = rng.uniform() < self.dropout;
+            let drop = (rng.next_u64() >> 11) < self.drop_below;
             let spur = rng.next_u64();
-            let value = if (spur >> 11) as f64 * (1.0 / (1u64 << 53) as f64) < self.spurious {
-                if spur & 1 == 1 {
-                    self.on
-                } else {
-                    self.off
-                }
-            } else if drop {
-                [1.0; 3]
-            } else {
-                [self.gained[px[0] as usize], self.gained[px[1] as usize], self.gained[px[2] as usize]]
-            };
-            out.copy_from_slice(&value);
+            let hit = (spur >> 11) < self.spurious_below;
+            // Masks instead of branches: dropout and spurious pixels are random, so branches on
+            // them miss about as often as they hit.
+            let m_hit = 0u32.wrapping_sub(hit as u32);
+            let m_drop = 0u32.wrapping_sub((drop & !hit) as u32);
+            let m_keep = !(m_hit | m_drop);
+            let m_on = 0u32.wrapping_sub((spur & 1) as u32);
+            let kept = [self.gained[px[0] as usize], self.gained[px[1] as usize], self.gained[px[2] as usize], 0.0];
+            put(
+                j,
+                std::array::from_fn(|c| {
+                    let event = (self.on[c].to_bits() & m_on) | (self.off[c].to_bits() & !m_on);
+                    f32::from_bits((kept[c].to_bits() & m_keep) | (event & m_hit) | (white & m_drop))
+                }),
+            );
         }
         Self::skip(rng, src.len() / 3 - keep.end);
+    }
+
+    /// [`Self::pixels_with`] into `dst`, `keep.len() * 3` floats.
+    #[inline]
+    pub fn pixels(&self, rng: &mut Rng, src: &[u8], keep: std::ops::Range<usize>, dst: &mut [f32]) {
+        self.pixels_with(rng, src, keep, |j, v| dst[j * 3..j * 3 + 3].copy_from_slice(&v[..3]));
     }
 
     /// Advances `rng` past `pixels` pixels without computing them.
