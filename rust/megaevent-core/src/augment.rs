@@ -225,6 +225,8 @@ pub fn augment_batch(frames: Frames, n: usize, height: usize, width: usize, boxe
 }
 
 /// Where a sample's rows come from.
+// One lives on a thread's stack per sample, never in a collection: the noise tables may be large.
+#[allow(clippy::large_enum_variant)]
 enum Source<'a> {
     /// Bytes noised row by row, the generator already past the rows above the crop.
     Noised(&'a [u8], FrameNoise, Rng),
