@@ -23,7 +23,6 @@ Not a test: shared machines are noisy; the figures go in notes.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import sys
