@@ -6,12 +6,15 @@
 REF and QUERY are ``megaevent frames`` exports (a set folder with ``frames.csv``, or an export
 holding one set) or image folders with ``@utm_east@utm_north@...`` names: event frames, or with
 ``--i2e`` intensity images turned into frames by the Rust I2E. DATA is a dataset as downloaded;
-``--protocol paper`` runs the brief's pairs, ``pooled`` the authors' pooled database.
+``--protocol paper`` runs the brief's pairs, ``pooled`` the authors' pooled database. With
+``--i2e`` a dataset's windows are described by the I2E of the intensity frames recorded beside
+their events (Real2Sim: DAVIS frames in AEDAT 4.0 files, Brisbane's ``/dvs/image_raw``).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import os
 import sys
@@ -31,10 +34,6 @@ PROTOCOLS = ("paper", "pooled")
 TAIL_POSITIONALS = "paths"  # OUT may follow the options (see megaevent.cli)
 
 
-
-
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = EPILOG
     p.add_argument("paths", nargs="+", metavar="[DATA] OUT", help="output folder; with --dataset, the dataset folder first")
@@ -44,8 +43,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--query", help="query set, as --reference")
     p.add_argument("--dataset", help="dataset adapter for DATA: brisbane, nsavp, nyc, springfield, generic or auto")
     p.add_argument("--protocol", default="paper", choices=PROTOCOLS, help="paper: the brief's pairs; pooled: the authors' pooled database")
-    p.add_argument("--i2e", action="store_true", help="REF/QUERY hold intensity images: convert them with the Rust I2E (Real2Sim)")
+    p.add_argument("--i2e", action="store_true", help="Real2Sim: REF/QUERY hold intensity images, or DATA's windows take the intensity "
+                   "frames recorded beside their events (AEDAT 4.0 DAVIS frames, Brisbane's /dvs/image_raw); the Rust I2E converts them")
     p.add_argument("--i2e-variant", default="saccade", choices=["saccade", "published"])
+    p.add_argument("--i2e-max-gap-ms", type=positive_float, default=None,
+                   help="with --i2e and DATA: a window takes the intensity frame nearest its time within this (default: the window length)")
     p.add_argument("--seed", type=int, default=0, help="seed of the I2E conversion and the preview picks")
     p.add_argument("--radius-m", type=positive_float, default=25.0, help="a match is correct within this distance (default: %(default)s)")
     p.add_argument("--index", default="flat", choices=["flat", "fp16", "ivfpq", "hnsw"], help="search index (default: exact)")
@@ -71,30 +73,36 @@ def _dataset_pairs(args: argparse.Namespace, data: Path) -> List[Tuple[str, Any,
     import numpy as np
 
     from ..datasets import detect, open_dataset
-    from ..eval.sets import pool, subset, window_set
+    from ..eval.sets import intensity_set, pool, subset, window_set
 
     name = detect(data) if (args.dataset or "auto") == "auto" else args.dataset
     kw: Dict[str, Any] = {"window_us": int(args.window_ms * 1000)}
     # the authors subsample only their pooled Brisbane (every 5th window)
     stride = args.stride or (5 if (args.protocol, name) == ("pooled", "brisbane") else 1)
+    if args.i2e:
+        gap = None if args.i2e_max_gap_ms is None else args.i2e_max_gap_ms * 1000
+        kind: Callable[..., Any] = functools.partial(intensity_set, variant=args.i2e_variant, seed=args.seed, max_gap_us=gap)
+    else:
+        kind = window_set
     opts = {"percentile": args.percentile, "stride": stride}
+    frames = functools.partial(kind, **opts)
     if args.protocol == "paper":
         ds = open_dataset(data, name, **kw)
-        return [(p.name, window_set(p.reference, **opts), window_set(p.query, **opts)) for p in ds.pairs()]
+        return [(p.name, frames(p.reference), frames(p.query)) for p in ds.pairs()]
     if name == "brisbane":  # query sunset1 against the five other traverses
         from ..datasets.brisbane import TRAVERSES
 
         sets = open_dataset(data, name, traverses=list(TRAVERSES), **kw).window_sets()
         ref = pool("pooled", [sets[t] for t in TRAVERSES if t != "sunset1"])
-        return [("sunset1-vs-pooled", window_set(ref, **opts), window_set(sets["sunset1"], **opts))]
+        return [("sunset1-vs-pooled", frames(ref), frames(sets["sunset1"]))]
     if name == "nsavp":  # query R0_FA0 against the five other R0 sequences
         others = ["R0_FN0", "R0_FS0", "R0_RA0", "R0_RN0", "R0_RS0"]
         sets = open_dataset(data, name, pairs=[(o, "R0_FA0") for o in others], **kw).window_sets()
         ref = pool("pooled", [sets[o] for o in others])
-        return [("R0_FA0-vs-pooled", window_set(ref, **opts), window_set(sets["R0_FA0"], **opts))]
+        return [("R0_FA0-vs-pooled", frames(ref), frames(sets["R0_FA0"]))]
     if name == "springfield":  # the 7 database sessions against each query sweep
         sets = open_dataset(data, name, sweeps=("day", "dawn", "night"), **kw).window_sets()
-        db, queries = window_set(sets["database"], **opts), window_set(sets["queries"], **opts)
+        db, queries = frames(sets["database"]), frames(sets["queries"])
         names = sets["queries"].recording_names()
         sweeps = [sw for sw in ("day", "dawn", "night") if any(n.startswith(f"queries/query_{sw}/") for n in names)]
         return [(f"database-vs-{sw}", db, subset(queries, np.char.startswith(names.astype(str), f"queries/query_{sw}/"), sw))
@@ -102,7 +110,7 @@ def _dataset_pairs(args: argparse.Namespace, data: Path) -> List[Tuple[str, Any,
     if name == "nyc":  # leave one session out: each session's places against every other session's
         sets = open_dataset(data, name, **kw).window_sets()
         everything = pool("places", [sets["database"], sets["queries"]])
-        places = window_set(everything, **opts)
+        places = frames(everything)
         session = np.array([n.split("/")[0] for n in everything.recording_names()])
         return [(f"{s}-vs-rest", subset(places, session != s, "rest"), subset(places, session == s, s)) for s in np.unique(session)
                 if (session != s).any()]
@@ -142,9 +150,8 @@ def _check_args(args: argparse.Namespace) -> Optional[str]:
         return "give either DATA with --dataset, or --reference and --query, not both"
     if not dataset_mode and not (args.reference and args.query):
         return "name the sets: --reference REF --query QUERY OUT, or DATA --dataset NAME OUT"
-    if dataset_mode and args.i2e:
-        return ("--i2e with a dataset needs its intensity frames, which its adapter does not read yet; export them as images "
-                "with @utm@ names and pass --reference/--query")
+    if args.i2e_max_gap_ms is not None and not (dataset_mode and args.i2e):
+        return "--i2e-max-gap-ms applies to --i2e with a dataset (DATA) only"
     if bool(args.checkpoint) == bool(args.baseline):
         return "give one of --checkpoint CKPT (a model) or --baseline thumbnail"
     paths = [Path(args.paths[0])] if dataset_mode else [Path(args.reference), Path(args.query)]

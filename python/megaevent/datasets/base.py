@@ -19,6 +19,7 @@ import numpy as np
 from ..gps import Clock, GpsCoverageError, TimeConvention, Track, UtmZone, window_times
 from ..io import EventRecording, FrameBatch
 from ..io.headers import SensorSize
+from ..io.intensity import IntensityVideo
 
 
 class DatasetFileError(FileNotFoundError):
@@ -60,9 +61,18 @@ class RecordingRef:
     name: str
     sensor_size: Optional[SensorSize] = None
     options: Dict[str, Any] = field(default_factory=dict)
+    #: Where the intensity frames recorded beside the events are (Real2Sim): ``path`` (default:
+    #: the recording itself; ``None``: the layout has none) and the bag's image ``topic``.
+    intensity: Dict[str, Any] = field(default_factory=dict)
 
     def open(self, **overrides: Any) -> EventRecording:
         return EventRecording(self.path, self.sensor_size, name=self.name, **{**self.options, **overrides})
+
+    def open_intensity(self) -> IntensityVideo:
+        path = self.intensity.get("path", self.path)
+        if path is None:
+            raise DatasetFileError(f"{self.name}: {self.intensity.get('missing') or f'{self.path} has no intensity frames beside it'}")
+        return IntensityVideo(path, self.intensity.get("topic"))
 
 
 @dataclass

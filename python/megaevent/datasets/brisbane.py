@@ -5,7 +5,9 @@ ROS bag ``dvs_vpr_<date-time>.bag`` (topic ``/dvs/events``, ``dvs_msgs/EventArra
 re-released HDF5 ``dvs_vpr_<date-time>.hdf5`` / ``.h5`` (timestamps in ns), the NMEA file of
 the consumer camera that filmed the drive (``<date>_<time>-<name>_concat.nmea``, or
 ``dvs_vpr_<date-time>.nmea`` in the re-release) and, optionally, the re-release's hot-pixel list
-``dvs_vpr_<date-time>_hot_pixels.txt`` (``x,y`` lines), whose pixels are dropped.
+``dvs_vpr_<date-time>_hot_pixels.txt`` (``x,y`` lines), whose pixels are dropped. The bags also
+carry the DAVIS's intensity frames (``/dvs/image_raw``), which Real2Sim evaluation reads
+(``RecordingRef.intensity``), from the bag even where the events come from the HDF5.
 
 Clocks: the NMEA times count from the consumer video's first frame, which happened at ROS time
 ``VIDEO_BEGINNING[name]`` (seconds, from the dataset's ``correspondence-event-camera-frame-
@@ -42,6 +44,13 @@ PROTOCOL = (("sunset1", "daytime"), ("sunset1", "morning"), ("sunset1", "sunrise
 SENSOR_SIZE = (346, 260)
 
 
+def _optional(root: Path, name: str, dataset: str) -> Optional[Path]:
+    try:
+        return find_file(root, [name], dataset, "")
+    except DatasetFileError:
+        return None
+
+
 class Brisbane(Dataset):
     name = "Brisbane-Event-VPR"
     sensor_size = SENSOR_SIZE
@@ -49,7 +58,7 @@ class Brisbane(Dataset):
     def __init__(self, root: Path, traverses: Optional[Sequence[str]] = None, *, window_us: int = 50_000,
                  stride_us: Optional[int] = None, convention: TimeConvention = "centre",
                  clock_offsets_s: Optional[Mapping[str, float]] = None, prefer: str = "bag", hot_pixels: bool = True,
-                 topic: str = "/dvs/events", max_gap_us: Optional[float] = None) -> None:
+                 topic: str = "/dvs/events", image_topic: str = "/dvs/image_raw", max_gap_us: Optional[float] = None) -> None:
         super().__init__(root)
         wanted = list(traverses) if traverses is not None else sorted({n for pair in PROTOCOL for n in pair}, key=list(TRAVERSES).index)
         unknown = [t for t in wanted if t not in TRAVERSES]
@@ -59,6 +68,7 @@ class Brisbane(Dataset):
         self.window_us, self.stride_us, self.convention = window_us, stride_us, convention
         self.video_beginning = {**VIDEO_BEGINNING, **dict(clock_offsets_s or {})}
         self.prefer, self.hot_pixels, self.topic, self.max_gap_us = prefer, hot_pixels, topic, max_gap_us
+        self.image_topic = image_topic
 
     def files(self, traverse: str) -> Dict[str, Optional[Path]]:
         bag_id, nmea = TRAVERSES[traverse]
@@ -67,11 +77,9 @@ class Brisbane(Dataset):
         gps = find_file(self.root, [nmea, bag_id + ".nmea"], self.name, f"the NMEA GPS file of {traverse}")
         hot: Optional[Path] = None
         if self.hot_pixels:
-            try:
-                hot = find_file(self.root, [bag_id + "_hot_pixels.txt"], self.name, "")
-            except DatasetFileError:
-                hot = None  # optional: only the re-release ships them
-        return {"events": events, "gps": gps, "hot_pixels": hot}
+            hot = _optional(self.root, bag_id + "_hot_pixels.txt", self.name)  # only the re-release ships them
+        bag = events if events.suffix == ".bag" else _optional(self.root, bag_id + ".bag", self.name)  # the intensity frames
+        return {"events": events, "gps": gps, "hot_pixels": hot, "bag": bag}
 
     def _build(self) -> Dict[str, WindowSet]:
         files = {t: self.files(t) for t in self.traverses}
@@ -86,7 +94,11 @@ class Brisbane(Dataset):
                 opts["time_unit"] = "ns"
             if f["hot_pixels"] is not None:
                 opts["hot_pixels"] = f["hot_pixels"]
-            ref = RecordingRef(f["events"], traverse, SENSOR_SIZE, opts)  # type: ignore[arg-type]
+            intensity = {"path": f["bag"], "topic": self.image_topic,
+                         "missing": f"Real2Sim reads the intensity frames ({self.image_topic}) of the traverse's ROS bag "
+                                    f"{TRAVERSES[traverse][0]}.bag, which is not below {self.root} (the HDF5 and parquet "
+                                    "re-releases carry events only)"}
+            ref = RecordingRef(f["events"], traverse, SENSOR_SIZE, opts, intensity)  # type: ignore[arg-type]
             assert track is not None
             clock = Clock(offset_us=float(track.first_sentence_us) - self.video_beginning[traverse] * 1e6)
             with ref.open() as rec:

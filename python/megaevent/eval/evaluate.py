@@ -132,8 +132,7 @@ def write_report(out: PathLike, results: Sequence[PairResult], meta: Dict[str, A
     write_atomic(out / TABLE_NAME, (f"# {label}: recall within {results[0].summary['radius_m']:g} m\n\n" + table + "\n").encode())
     pairs: Dict[str, Any] = {}
     for res in results:
-        entry: Dict[str, Any] = {"reference": {"name": res.reference.name, "source": res.reference.source, "frames": len(res.reference)},
-                                 "query": {"name": res.query.name, "source": res.query.source, "frames": len(res.query)},
+        entry: Dict[str, Any] = {"reference": _set_entry(res.reference), "query": _set_entry(res.query),
                                  **res.summary, "timings": res.timings, "figures": {}}
         if figures_on:
             curves = {c: np.asarray(res.summary["curve"][c], float) for c in metrics.CONVENTIONS}
@@ -151,6 +150,14 @@ def write_report(out: PathLike, results: Sequence[PairResult], meta: Dict[str, A
         report.update({k: pairs[results[0].name][k] for k in ("recall", "queries", "scorable", "unscorable", "radius_m")})
     write_atomic(out / METRICS_NAME, json.dumps(report, indent=2, allow_nan=False).encode())
     return report
+
+
+def _set_entry(frames: FrameSet) -> Dict[str, Any]:
+    """What the report says of a set: its name, source, size and, for I2E frames, how they were made."""
+    entry: Dict[str, Any] = {"name": frames.name, "source": frames.source, "frames": len(frames)}
+    if frames.options.get("i2e"):
+        entry["i2e"] = {k: v for k, v in frames.options.items() if k != "i2e"}
+    return entry
 
 
 def clear_report(out: PathLike) -> None:

@@ -7,7 +7,8 @@ and a way to produce its uint8 ``H x W x 3`` frame. Three kinds exist, as users 
 - an image folder whose names carry VPR-style ``@utm_east@utm_north@zone@band@...`` positions,
   holding event frames (as ``megaevent convert`` writes them) or, with ``i2e``, intensity images
   turned into frames by the Rust I2E when they are loaded;
-- a dataset window set (:class:`megaevent.datasets.WindowSet`), rendered from its recordings.
+- a dataset window set (:class:`megaevent.datasets.WindowSet`), rendered from its recordings, or
+  (Real2Sim, :func:`intensity_set`) as the Rust I2E of the intensity frames recorded beside them.
 
 ``load(rows)`` is what DataLoader workers call; it is picklable and opens files lazily, so a
 forked worker never shares a parent's open recording. ``fingerprint`` keys the descriptor cache:
@@ -267,27 +268,128 @@ class WindowFrames(FrameSet):
         return [out[int(r)] for r in rows]
 
 
-def window_set(ws: Any, *, percentile: float = 99.0, stride: int = 1, hot_pixel_filter: bool = False) -> WindowFrames:
-    """A :class:`~megaevent.datasets.WindowSet` as a frame set (every ``stride``-th window)."""
+def _recording_keys(paths: Sequence[Any]) -> List[Any]:
+    """What identifies each file for the cache: resolved path, size and modification time."""
+    keys = []
+    for path in paths:
+        try:
+            st = Path(path).stat()
+            keys.append((str(Path(path).resolve()), st.st_size, st.st_mtime_ns))
+        except OSError:
+            keys.append((str(path), None, None))
+    return keys
+
+
+def _checked_windows(ws: Any, stride: int) -> Any:
     if stride > 1:
         ws = subsample(ws, stride)
     if len(ws) == 0:
         raise SetError(f"window set {ws.name!r} has no windows with a position")
-    rec_keys = []
-    for ref in ws.recordings:
-        try:
-            st = Path(ref.path).stat()
-            rec_keys.append((str(Path(ref.path).resolve()), st.st_size, st.st_mtime_ns))
-        except OSError:
-            rec_keys.append((str(ref.path), None, None))
+    return ws
+
+
+def window_set(ws: Any, *, percentile: float = 99.0, stride: int = 1, hot_pixel_filter: bool = False) -> WindowFrames:
+    """A :class:`~megaevent.datasets.WindowSet` as a frame set (every ``stride``-th window)."""
+    ws = _checked_windows(ws, stride)
     options: Dict[str, Any] = {"percentile": float(percentile)}
     if hot_pixel_filter:
         options["hot_pixel_filter"] = True
     labels = [f"{ws.recordings[int(r)].name}@{int(t)}" for r, t in zip(ws.recording, ws.t_start)]
-    fp = _digest("windows", rec_keys, ws.recording.tobytes(), ws.t_start.tobytes(), ws.t_end.tobytes(), options)
+    fp = _digest("windows", _recording_keys([r.path for r in ws.recordings]), ws.recording.tobytes(), ws.t_start.tobytes(),
+                 ws.t_end.tobytes(), options)
     s = WindowFrames(ws.name, ", ".join(str(r.path) for r in ws.recordings), ws.positions().astype(np.float64), labels,
                      str(ws.zone) if ws.zone else None, fp, options)
     s.windows = ws
+    return s
+
+
+class IntensityWindows(FrameSet):
+    """Real2Sim: a window set's places as I2E frames of the intensity frames recorded beside the
+    events. Row ``i`` is the frame of ``recordings[recording[i]]`` at ``frame_time[i]`` (µs)."""
+
+    recordings: List[Any]  # megaevent.datasets.RecordingRef
+    recording: np.ndarray
+    frame_time: np.ndarray
+
+    #: Frames wanted less than this far apart (µs) are read in one pass over the recording.
+    RUN_GAP_US = 2_000_000
+
+    def __getstate__(self) -> Dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_videos", None)
+        return state
+
+    def _video(self, r: int) -> Any:
+        videos = self.__dict__.setdefault("_videos", {})
+        if r not in videos:
+            videos[r] = self.recordings[r].open_intensity()
+        return videos[r]
+
+    def load(self, rows: Sequence[int]) -> List[np.ndarray]:
+        from ..i2e import to_frames
+
+        rows = np.asarray(rows, np.int64)
+        images: Dict[int, np.ndarray] = {}
+        for r in np.unique(self.recording[rows]):
+            mine = rows[self.recording[rows] == r]
+            wanted = np.unique(self.frame_time[mine])
+            video = self._video(int(r))
+            starts = np.flatnonzero(np.diff(wanted, prepend=wanted[0] - self.RUN_GAP_US - 1) > self.RUN_GAP_US)
+            for a, b in zip(starts, list(starts[1:]) + [len(wanted)]):
+                stamps, imgs = video.read(int(wanted[a]), int(wanted[b - 1]) + 1)
+                images.update({int(t): im for t, im in zip(stamps, imgs)})
+        out = []
+        for row in rows:
+            t = int(self.frame_time[row])
+            if t not in images:
+                raise SetError(f"{self.recordings[int(self.recording[row])].intensity.get('path', '')}: the intensity frame at "
+                               f"{t} µs listed when the set was made is no longer there")
+            out.append(to_frames(images[t], "accumulate", self.options["variant"], percentile=self.options["percentile"],
+                                 seed=self.options["seed"], first_index=int(row)))
+        return out
+
+
+def intensity_set(ws: Any, *, variant: str = "saccade", seed: int = 0, percentile: float = 99.0, stride: int = 1,
+                  max_gap_us: Optional[float] = None) -> IntensityWindows:
+    """Real2Sim frames of a :class:`~megaevent.datasets.WindowSet` (every ``stride``-th window):
+    each window takes the intensity frame of its recording nearest its time (the set's position
+    convention), within ``max_gap_us`` (default: the window's length), converted by the Rust I2E
+    (``variant``, seeded by row). Windows without such a frame are left out and counted
+    (``options["dropped"]``). The positions stay the windows' own."""
+    from ..gps import window_times
+
+    ws = _checked_windows(ws, stride)
+    at = window_times(ws.t_start, ws.t_end, ws.convention)
+    gap = (ws.t_end - ws.t_start).astype(np.float64) if max_gap_us is None else np.full(len(ws), float(max_gap_us))
+    frame_time = np.zeros(len(ws), np.int64)
+    keep = np.zeros(len(ws), bool)
+    for r in np.unique(ws.recording):
+        mine = np.flatnonzero(ws.recording == r)
+        lo, hi = at[mine] - gap[mine], at[mine] + gap[mine]
+        with ws.recordings[int(r)].open_intensity() as video:
+            times = video.times(int(math.floor(lo.min())), int(math.ceil(hi.max())) + 1)
+        if len(times) == 0:
+            continue
+        i = np.searchsorted(times, at[mine])
+        before, after = times[np.clip(i - 1, 0, len(times) - 1)], times[np.clip(i, 0, len(times) - 1)]
+        near = np.where(np.abs(at[mine] - before) <= np.abs(after - at[mine]), before, after)  # ties: the earlier frame
+        frame_time[mine] = near
+        keep[mine] = np.abs(near - at[mine]) <= gap[mine]
+    if not keep.any():
+        paths = sorted({str(ref.intensity.get("path", ref.path)) for ref in ws.recordings})
+        raise SetError(f"{', '.join(paths)}: no intensity frame lies within {gap.max() / 1000:g} ms of any of the {len(ws)} windows "
+                       f"of {ws.name!r}: Real2Sim needs the intensity (APS) frames recorded beside the events")
+    rows = np.flatnonzero(keep)
+    options: Dict[str, Any] = {"i2e": True, "variant": variant, "seed": int(seed), "percentile": float(percentile),
+                               "dropped": int(len(ws) - len(rows))}
+    refs = ws.recordings
+    labels = [f"{refs[int(ws.recording[k])].name}@{int(frame_time[k])}" for k in rows]
+    sources = [ref.intensity.get("path", ref.path) for ref in refs]
+    fp = _digest("intensity", _recording_keys(sources), ws.recording[rows].tobytes(), frame_time[rows].tobytes(),
+                 {k: v for k, v in options.items() if k != "dropped"})
+    s = IntensityWindows(ws.name, ", ".join(str(p) for p in sources), ws.positions()[rows].astype(np.float64), labels,
+                         str(ws.zone) if ws.zone else None, fp, options)
+    s.recordings, s.recording, s.frame_time = list(refs), ws.recording[rows], frame_time[rows]
     return s
 
 
@@ -350,5 +452,5 @@ def check_pair(reference: FrameSet, query: FrameSet) -> None:
             raise SetError(f"{s.source}: {len(bad)} of {len(s)} frames have no position (first: {s.labels[bad[0]]})")
 
 
-__all__ = ["FileSet", "FrameSet", "SetError", "Subset", "WindowFrames", "check_pair", "export_set", "image_folder", "open_set",
-           "parse_vpr_name", "pool", "subsample", "subset", "window_set"]
+__all__ = ["FileSet", "FrameSet", "IntensityWindows", "SetError", "Subset", "WindowFrames", "check_pair", "export_set", "image_folder",
+           "intensity_set", "open_set", "parse_vpr_name", "pool", "subsample", "subset", "window_set"]

@@ -147,6 +147,10 @@ class EventcvSource(Source):
             i = int(np.flatnonzero(t < t1)[-1]) + 1
         return ev[:i]
 
+    def read_frames(self, t0: int, t1: int) -> List[Tuple[int, Any]]:
+        """eventcv's ``[(t_us, EventFrame), ...]`` of the intensity frames in ``[t0, t1)`` (AEDAT 4.0 carries them)."""
+        return list(self._reader.read_frames(t0_us=int(max(t0, 0)), t1_us=int(min(t1, _END))))
+
     def close(self) -> None:
         if self._cleanup is not None:
             self._cleanup()
