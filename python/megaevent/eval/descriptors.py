@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from numpy.lib.format import open_memmap
 
 from ..model import MegaEvent, preprocess
+from ..png import write_atomic
 from .sets import FrameSet
 
 PathLike = Union[str, Path]
@@ -87,11 +88,15 @@ class DescriptorCache:
         self.folder.mkdir(parents=True, exist_ok=True)
         for path, shape, dtype in ((self.desc_path, (self.n, self.dim), np.float32), (self.done_path, (self.n,), np.uint8)):
             tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-            arr = open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
-            arr.flush()
-            del arr
-            os.replace(tmp, path)
-        (self.folder / "about.json").write_text(json.dumps({**self.about, "rows": self.n, "dim": self.dim}, indent=2) + "\n")
+            try:
+                arr = open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
+                arr.flush()
+                del arr
+                os.replace(tmp, path)
+            except BaseException:
+                tmp.unlink(missing_ok=True)  # a full-size array, else left behind by every failed run
+                raise
+        write_atomic(self.folder / "about.json", (json.dumps({**self.about, "rows": self.n, "dim": self.dim}, indent=2) + "\n").encode())
 
     def open(self) -> Tuple[np.memmap, np.memmap]:
         return open_memmap(self.desc_path, mode="r+"), open_memmap(self.done_path, mode="r+")
