@@ -128,7 +128,7 @@ class Track:
         """Latitude/longitude in degrees (WGS 84) to UTM, in ``zone`` or the zone of the track's median fix."""
         t, la, lo, v = cls._order(np.asarray(t_us), np.asarray(lat, np.float64), np.asarray(lon, np.float64),
                                   None if valid is None else np.asarray(valid, bool), source=source)
-        ok = np.isfinite(la) & np.isfinite(lo) & (np.abs(la) <= 84) & (np.abs(lo) <= 180)  # type: ignore[operator]
+        ok = _in_utm(la, lo)  # type: ignore[arg-type]
         if v is not None:
             ok &= v
         if zone is None:
@@ -213,20 +213,32 @@ class Track:
         return out
 
 
+def _in_utm(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """Where UTM is defined: latitudes 80 S to 84 N (the poles are UPS), longitudes -180 to 180."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(lat) & np.isfinite(lon) & (lat >= -80) & (lat <= 84) & (np.abs(lon) <= 180)
+
+
 def zone_of(lat: float, lon: float) -> UtmZone:
+    """The UTM zone of a position, with the Norway (32V) and Svalbard (31X, 33X, 35X, 37X)
+    exceptions. Positions outside UTM (south of 80 S, north of 84 N) are refused."""
     import utm
 
+    if not _in_utm(np.float64(lat), np.float64(lon)):
+        raise ValueError(f"latitude {lat}, longitude {lon} lies outside UTM (latitudes 80 S to 84 N, longitudes -180 to 180); "
+                         "polar positions need UPS, which megaevent does not support")
     number = utm.latlon_to_zone_number(lat, lon)
     return UtmZone(int(number), str(utm.latitude_to_zone_letter(lat)))
 
 
 def latlon_to_utm(lat: np.ndarray, lon: np.ndarray, zone: UtmZone) -> Tuple[np.ndarray, np.ndarray]:
-    """UTM easting/northing of every fix in one forced zone (NaN where lat/lon are not finite)."""
+    """UTM easting/northing of every fix in one forced zone (NaN where lat/lon are not finite or
+    lie outside UTM)."""
     import utm
 
     lat, lon = np.asarray(lat, np.float64), np.asarray(lon, np.float64)
     e, n = np.full(lat.shape, np.nan), np.full(lat.shape, np.nan)
-    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 84) & (np.abs(lon) <= 180)
+    ok = _in_utm(lat, lon)
     if ok.any():
         res = utm.from_latlon(lat[ok], lon[ok], force_zone_number=zone.number, force_zone_letter=zone.letter)
         e[ok], n[ok] = res[0], res[1]
