@@ -78,7 +78,7 @@ def files_under(root: Path) -> List[Path]:
 # --- strace --------------------------------------------------------------------------------
 
 _SYSCALLS = "open,openat,openat2,creat,rename,renameat,renameat2"
-_CALL = re.compile(r"^(?:\[pid\s+)?\d*\]?\s*(\w+)\((.*)\)\s+=\s+(-?\d+)")
+_CALL = re.compile(r"^(\w+)\((.*)\)\s+=\s+(-?\d+)")
 _STRING = re.compile(r'"((?:[^"\\]|\\.)*)"')
 
 
@@ -96,9 +96,11 @@ def strace_or_skip() -> str:
 
 
 def strace_run(cmd: List[str], log: Path, env=None) -> subprocess.CompletedProcess:
-    """Runs ``cmd`` under strace, logging file opens and renames (whole path strings) to ``log``."""
+    """Runs ``cmd`` under strace, logging file opens and renames (whole path strings) to
+    ``log.<tid>``, one file per thread: in one file, calls of concurrent threads are split into
+    "unfinished" and "resumed" halves that a line parser would miss."""
     exe = strace_or_skip()
-    args = [exe, "-f", "-qq", "-s", "4096", "-o", str(log), "-e", f"trace={_SYSCALLS}"]
+    args = [exe, "-ff", "-qq", "-s", "4096", "-o", str(log), "-e", f"trace={_SYSCALLS}"]
     return subprocess.run(args + cmd, capture_output=True, text=True, env=env, timeout=300)
 
 
@@ -148,9 +150,12 @@ def _unescape(s: str) -> str:
 
 def parse_strace(log: Path) -> Writes:
     """Opens-for-writing (absolute paths only: the tests pass absolute folders) and renames that
-    succeeded, from a log of :func:`strace_run`."""
+    succeeded, from the logs of :func:`strace_run`."""
     w = Writes(set())
-    for line in log.read_text(errors="replace").splitlines():
+    logs = sorted(log.parent.glob(log.name + ".*"))
+    assert logs, f"strace wrote no log {log}.*"
+    lines = [line for f in logs for line in f.read_text(errors="replace").splitlines()]
+    for line in lines:
         m = _CALL.match(line.strip())
         if not m:
             continue
