@@ -103,8 +103,10 @@ def test_white_stays_white_under_gain_unless_a_spurious_event_lands(noisy) -> No
         red = (px[:, 0] == 1) & (np.abs(px[:, 1:] - (1 - v[i])) < FLOAT).all(axis=1)
         blue = (px[:, 2] == 1) & (np.abs(px[:, :2] - (1 - v[i])) < FLOAT).all(axis=1)
         assert np.all(white | red | blue), f"image {i}: a white pixel became something else than white or a spurious event"
-        # The white channels of event pixels stay white too: R of ON, B of OFF.
-        assert np.all(out[i][REG_A1][..., 0][~((out[i][REG_A1][..., 2] == 1) & (out[i][REG_A1][..., 0] < 1))] == 1)
+        # The white channel of an ON pixel (R) stays white too, unless an OFF spurious event landed.
+        on = out[i][REG_A1]
+        off_spurious = (on[..., 2] == 1) & (on[..., 0] < 1)
+        assert np.all(on[..., 0][~off_spurious] == 1)
 
 
 def test_values_are_clamped_to_0_1(noisy) -> None:
