@@ -58,6 +58,13 @@ def test_flat_search_is_the_numpy_brute_force(n, nq, k):
     assert index.nbytes == 4 * n * 48 and index.ntotal == n and index.build_report is None
 
 
+@pytest.mark.parametrize("d", [3, 15, 17, 33, 8448])
+def test_the_few_query_scan_is_the_brute_force_for_dimensions_on_and_off_its_lanes(d):
+    db, q = randn(2100, d), randn(2, d)  # 2100 rows: three of the scan's tasks, the last one partial
+    for qq in (q[:1], q):
+        assert_exact(*search(db, qq, 20), db, qq, 20)
+
+
 def dyadic(n: int, d: int) -> np.ndarray:
     """Unit rows of four +-0.5 entries or one +-1: every dot product is a multiple of 1/4, exact in float32 in any order."""
     x = np.zeros((n, d), np.float32)
@@ -70,7 +77,7 @@ def dyadic(n: int, d: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("kind", ["flat", "fp16"])
-@pytest.mark.parametrize("nq", [1, 2, 3, 80])  # the NumPy path (1, 2) and faiss with the refetch (3, 80)
+@pytest.mark.parametrize("nq", [1, 2, 3, 80])  # the core's scan (1, 2) and faiss with the refetch (3, 80)
 def test_ties_go_to_the_lower_index_exactly_as_the_reference(kind, nq):
     pool = dyadic(12, 16)
     db = pool[RNG.integers(0, len(pool), 700)]  # ~60 exact duplicates of each row, scattered

@@ -2,8 +2,10 @@
 
 The rule: best (highest inner product) first, equal scores towards the lower database index,
 including ties that straddle the k-th place. :func:`order` applies it to candidate lists (from
-faiss), :func:`exact_search` computes it from scratch by matrix products: what the "flat" index
-runs for one or two queries and what approximate indexes are measured against.
+faiss), :func:`exact_search` computes it from scratch: what the "flat" index runs for one or two
+queries and what approximate indexes are measured against. A few queries against a database in
+memory go to the Rust core's scan, which reads the database once and keeps each thread's best
+rows as it goes; more queries, or a memory-mapped database, go through matrix products.
 """
 
 from __future__ import annotations
@@ -12,10 +14,12 @@ from typing import Tuple
 
 import numpy as np
 
+from .. import _core
 from .checks import RELEASE_BYTES, release
 
 _BLOCK_BYTES = 8 << 20  # database rows per product: a few MB (fits L3 beside the queries)
 _SCORES_BYTES = 128 << 20  # queries per pass: their (Q, N) float32 score matrix stays under this
+_SCAN_QUERIES = 4  # up to this many queries, the core's single scan beats a matrix product (benches/bench_retrieval.py)
 
 
 def scores(database: np.ndarray, queries: np.ndarray) -> np.ndarray:
@@ -71,6 +75,9 @@ def exact_search(database: np.ndarray, queries: np.ndarray, k: int) -> Tuple[np.
     Queries go in passes whose score matrix fits :data:`_SCORES_BYTES`; inputs are assumed checked.
     """
     n = len(database)
+    if (len(queries) <= _SCAN_QUERIES and database.dtype == np.float32 and database.flags.c_contiguous
+            and not isinstance(database, np.memmap)):
+        return _core.inner_product_top_k(database, np.ascontiguousarray(queries, np.float32), k)
     per = max(1, _SCORES_BYTES // (4 * n))
     out_s = np.empty((len(queries), k), np.float32)
     out_i = np.empty((len(queries), k), np.int64)

@@ -2,7 +2,8 @@
 //!
 //! Events in ([`column`]), fixed windows ([`window`]), per-pixel counts ([`counts`]), NumPy's
 //! percentile computed exactly ([`percentile`]), Prophesee EVT 2.0 payloads ([`evt2`]), event frames ([`render`], [`batch`]) and
-//! training noise ([`noise`]), image files ([`imaging`]) and dataset conversion ([`convert`]). No Python here: the `megaevent-py` crate only converts types.
+//! training noise ([`noise`]), image files ([`imaging`]), dataset conversion ([`convert`]) and exact
+//! top-k search ([`search`]). No Python here: the `megaevent-py` crate only converts types.
 
 pub mod batch;
 pub mod column;
@@ -20,6 +21,7 @@ pub mod percentile;
 mod pool;
 pub mod render;
 pub mod rng;
+pub mod search;
 mod surfaces;
 pub mod window;
 

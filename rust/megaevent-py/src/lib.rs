@@ -8,6 +8,7 @@ mod evt2;
 mod frames;
 mod i2e;
 mod params;
+mod search;
 mod threads;
 
 use pyo3::prelude::*;
@@ -36,5 +37,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(convert::resize_image, m)?)?;
     m.add_function(wrap_pyfunction!(convert::encode_png, m)?)?;
     m.add_function(wrap_pyfunction!(convert::encode_jpeg, m)?)?;
+    m.add_function(wrap_pyfunction!(search::inner_product_top_k, m)?)?;
     Ok(())
 }
