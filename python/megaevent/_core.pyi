@@ -7,6 +7,9 @@ import numpy.typing as npt
 
 __version__: str
 
+def simd_level() -> str: ...
+def simd_warning() -> Optional[str]: ...
+
 ColumnSpec = Tuple[npt.NDArray[np.uint8], int, int, int, str]
 EventSpec = Tuple[ColumnSpec, ColumnSpec, Optional[ColumnSpec], ColumnSpec]
 # (name, percentile, max_window_ms, bins, tau_us), as megaevent.frames._representation packs it.

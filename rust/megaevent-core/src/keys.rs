@@ -202,9 +202,7 @@ mod gather {
         /// its p (a 1-byte p in the high byte, as in `Packed::shuffle`), for r in 0..8.
         fn of(shuffle: &[i8; 16], stride: usize, low: &Column) -> Option<Window> {
             let end = shuffle.iter().map(|&b| b as i64 + 1).max().unwrap_or(0) as usize;
-            if 7 * stride + end > 128
-                || !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") && is_x86_feature_detected!("avx512vbmi"))
-            {
+            if 7 * stride + end > 128 || crate::cpu::level() < crate::cpu::Level::Avx512 {
                 return None;
             }
             let (mut index, mut keep) = ([0u8; 64], 0u64);
@@ -257,7 +255,7 @@ mod gather {
 
     impl Layout {
         pub(super) fn of(events: &Events, sensor: Sensor) -> Option<Layout> {
-            if !std::arch::is_x86_feature_detected!("avx2") {
+            if crate::cpu::level() < crate::cpu::Level::Avx2 {
                 return None;
             }
             let safe_len = [events.x, events.y, events.p].iter().map(|c| c.safe_len(4)).min().unwrap_or(0);

@@ -1,5 +1,7 @@
 //! megaevent-core: the pure-Rust kernels of megaevent.
 //!
+//! Every SIMD kernel takes its path at run time from [`cpu::level`].
+//!
 //! Events in ([`column`]), fixed windows ([`window`]), per-pixel counts ([`counts`]), NumPy's
 //! percentile computed exactly ([`percentile`]), Prophesee EVT 2.0 payloads ([`evt2`]), event frames ([`render`], [`batch`]) and
 //! training noise ([`noise`]), image files ([`imaging`]) and dataset conversion ([`convert`]). No Python here: the `megaevent-py` crate only converts types.
@@ -8,6 +10,7 @@ pub mod batch;
 pub mod column;
 pub mod convert;
 pub mod counts;
+pub mod cpu;
 pub mod error;
 pub mod evt2;
 mod filing;

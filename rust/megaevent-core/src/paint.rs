@@ -94,7 +94,7 @@ mod simd {
 
     /// Paints a leading run of pixels with AVX2 and returns how many; the caller paints the rest.
     pub(super) fn paint(rgb: &mut [u8], pairs: &[u16], table: &PairTable, pixel: &impl Fn(u32, u32) -> [u8; 3]) -> usize {
-        if !std::arch::is_x86_feature_detected!("avx2") {
+        if crate::cpu::level() < crate::cpu::Level::Avx2 {
             return 0;
         }
         assert!(rgb.len() / 3 == pairs.len() / 2);

@@ -254,10 +254,10 @@ mod simd {
 
     /// Tallies a leading run of `data` (a multiple of 16 values) and returns its length.
     pub(super) fn tally(data: &[u16], on: &mut CountHist, off: &mut CountHist) -> usize {
-        if !std::arch::is_x86_feature_detected!("avx2") {
+        if crate::cpu::level() < crate::cpu::Level::Avx2 {
             return 0;
         }
-        // SAFETY: AVX2 is present.
+        // SAFETY: the level is at most what the CPU has, so AVX2 is present.
         unsafe { tally_avx2(data, on, off) }
     }
 

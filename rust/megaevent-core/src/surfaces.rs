@@ -411,8 +411,8 @@ fn fold_span(ts: &[i64], span: (i64, i64)) -> (i64, i64) {
         fn fold_avx2(ts: &[i64], span: (i64, i64)) -> (i64, i64) {
             fold(ts, span)
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
+        if crate::cpu::level() >= crate::cpu::Level::Avx2 {
+            // SAFETY: the level is at most what the CPU has, so AVX2 is present.
             return unsafe { fold_avx2(ts, span) };
         }
     }

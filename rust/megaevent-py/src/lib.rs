@@ -12,9 +12,23 @@ mod threads;
 
 use pyo3::prelude::*;
 
+/// The SIMD level the kernels run at (`scalar`, `avx2` or `avx512`), after `MEGAEVENT_SIMD`.
+#[pyfunction]
+fn simd_level() -> &'static str {
+    megaevent_core::cpu::level().name()
+}
+
+/// Why `MEGAEVENT_SIMD` was ignored, or None.
+#[pyfunction]
+fn simd_warning() -> Option<&'static str> {
+    megaevent_core::cpu::warning()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(simd_level, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_warning, m)?)?;
     m.add_function(wrap_pyfunction!(frames::window_table, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_frame, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_table, m)?)?;

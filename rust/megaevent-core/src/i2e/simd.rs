@@ -2,39 +2,11 @@
 //!
 //! Every kernel is plain element-wise code (float32 in IEEE order; Rust never fuses a multiply
 //! and an add on its own), so every instruction set gives the same bits. Levels: the x86_64
-//! baseline (SSE2) and AVX2. (AVX-512 variants measured 10-30 % faster here, but their
-//! `target_feature` needs Rust 1.89 and the workspace keeps rust-version 1.85.)
-//! `MEGAEVENT_SIMD=base|avx2` caps the level, to compare them from a test.
+//! baseline (SSE2) and AVX2, taken at [`crate::cpu`]'s level (AVX-512 runs the AVX2 variants;
+//! AVX-512 ones measured 10-30 % faster here and are not written yet).
 
-use std::sync::OnceLock;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Level {
-    Base,
-    Avx2,
-}
-
-/// The best level this CPU supports, capped by `MEGAEVENT_SIMD`; detected once.
-pub fn level() -> Level {
-    static LEVEL: OnceLock<Level> = OnceLock::new();
-    *LEVEL.get_or_init(|| {
-        let cap = match std::env::var("MEGAEVENT_SIMD").as_deref() {
-            Ok("base") => Level::Base,
-            _ => Level::Avx2,
-        };
-        detected_cached().min(cap)
-    })
-}
-
-fn detected() -> Level {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx2") {
-            return Level::Avx2;
-        }
-    }
-    Level::Base
-}
+pub use crate::cpu::{level, Level};
+use crate::cpu::detected;
 
 /// Defines `pub fn name(level: Level, args...)` running `body` compiled for `level`.
 macro_rules! multiversion {
@@ -55,19 +27,13 @@ macro_rules! multiversion {
                 #[allow(clippy::too_many_arguments)]
                 unsafe fn avx2($($arg: $ty),*) -> $ret { imp($($arg),*) }
                 // SAFETY: `level` never exceeds what `detected()` found on this CPU.
-                if level.min(detected_cached()) == Level::Avx2 {
+                if level.min(detected()) >= Level::Avx2 {
                     return unsafe { avx2($($arg),*) };
                 }
             }
             imp($($arg),*)
         }
     };
-}
-
-/// What the CPU supports (uncapped), so a caller-chosen level can never exceed it.
-fn detected_cached() -> Level {
-    static DETECTED: OnceLock<Level> = OnceLock::new();
-    *DETECTED.get_or_init(detected)
 }
 
 multiversion! {
@@ -276,7 +242,7 @@ pub fn paint(level: Level, code: &[u8], t: &Paint, out: &mut [u8]) {
     assert_eq!(out.len(), 3 * code.len(), "paint: output of the wrong size");
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if level.min(detected_cached()) == Level::Avx2 {
+    if level.min(detected()) >= Level::Avx2 {
         // SAFETY: AVX2 (and so SSSE3 / SSE4.1) was detected on this CPU; lengths checked above.
         done = unsafe { paint_avx2(code, t, out) };
     }
@@ -466,7 +432,7 @@ mod tests {
     use super::*;
 
     fn levels() -> Vec<Level> {
-        [Level::Base, Level::Avx2].into_iter().filter(|l| *l <= detected()).collect()
+        Level::ALL.into_iter().filter(|l| *l <= detected()).collect()
     }
 
     #[test]

@@ -124,9 +124,23 @@ impl Geometry {
 }
 
 /// A resizer with reusable internal buffers (one per worker thread).
-#[derive(Default)]
 pub struct Resizer {
     inner: fr::Resizer,
+}
+
+impl Default for Resizer {
+    fn default() -> Self {
+        let mut inner = fr::Resizer::new();
+        // fast_image_resize picks its own SIMD path; it follows the crate's level instead, so
+        // `MEGAEVENT_SIMD` covers resizing too (a pre-AVX2 CPU gives up its SSE4.1 path).
+        #[cfg(target_arch = "x86_64")]
+        {
+            let ext = if crate::cpu::level() >= crate::cpu::Level::Avx2 { fr::CpuExtensions::Avx2 } else { fr::CpuExtensions::None };
+            // SAFETY: the level is at most what the CPU has.
+            unsafe { inner.set_cpu_extensions(ext) };
+        }
+        Resizer { inner }
+    }
 }
 
 impl Resizer {
