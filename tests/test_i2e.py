@@ -153,7 +153,7 @@ def _digest(env_extra: dict) -> str:
 def test_outputs_do_not_depend_on_thread_count_or_instruction_set():
     one = _digest({"RAYON_NUM_THREADS": "1"})
     assert _digest({"RAYON_NUM_THREADS": "2"}) == one
-    assert _digest({"RAYON_NUM_THREADS": "3", "MEGAEVENT_SIMD": "base"}) == one
+    assert _digest({"RAYON_NUM_THREADS": "3", "MEGAEVENT_SIMD": "scalar"}) == one
     assert _digest({"RAYON_NUM_THREADS": "2", "MEGAEVENT_SIMD": "avx2"}) == one
 
 
