@@ -5,8 +5,8 @@
 //! baseline (SSE2) and AVX2, taken at [`crate::cpu`]'s level (AVX-512 runs the AVX2 variants;
 //! AVX-512 ones measured 10-30 % faster here and are not written yet).
 
-pub use crate::cpu::{level, Level};
 use crate::cpu::detected;
+pub use crate::cpu::{level, Level};
 
 /// Defines `pub fn name(level: Level, args...)` running `body` compiled for `level`.
 macro_rules! multiversion {
