@@ -3,9 +3,10 @@
 //! Builds target the plain x86-64 baseline (no `target-cpu` or `target-feature` flags), so one
 //! wheel runs on any x86-64 machine; each kernel asks [`level`] which of its variants to take.
 //! `MEGAEVENT_SIMD=scalar|avx2|avx512` caps the level below what the CPU has, so a test can run
-//! the same input at every level in subprocesses and compare the bytes. The dependencies that
-//! pick SIMD paths of their own (JPEG decoding, resizing) are capped through their options by
-//! the callers in [`crate::imaging`].
+//! the same input at every level in subprocesses and compare the bytes. Of the dependencies that
+//! pick SIMD paths of their own, zune-jpeg and fast_image_resize are capped through their options
+//! in [`crate::imaging`]; jpeg-decoder (draft decoding only) takes SSSE3 where present and has no
+//! switch, and the checksums (crc32fast, simd-adler32) give one value on every path.
 
 use std::sync::OnceLock;
 
