@@ -1,7 +1,8 @@
 """The release wheel works where no Rust toolchain is: it is installed into a fresh virtual
 environment whose PATH has no cargo or rustc, and there it imports quickly, runs the demo's
 stream-only job and ``megaevent convert``, and passes the core-only tests, imported from the
-wheel and not from the source tree.
+wheel and not from the source tree; where qemu-user is installed, it also gives this CPU's bytes
+on emulated CPUs without AVX-512 or without AVX.
 
 Building the wheel takes minutes, so these tests use one built before: ``$MEGAEVENT_WHEEL``, or
 the newest manylinux x86_64 wheel in ``dist/`` (``scripts/build-wheels`` writes it; ``.ci/run``
@@ -13,6 +14,7 @@ that sees this interpreter's packages for torch and the rest, with the wheel's m
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -23,6 +25,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from test_simd_levels import _SCRIPT as DIGESTS
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
@@ -148,6 +151,28 @@ def test_core_tests_pass_against_the_installed_wheel(installed):
                {**env, "MEGAEVENT_SHARED": str(REPO.parent / "shared")}, copy, timeout=900)
     assert " passed" in run.stdout.splitlines()[-1], run.stdout[-2000:]
     print(f"core tests from the wheel: {time.perf_counter() - start:.0f} s: {run.stdout.splitlines()[-1]}")
+
+
+@pytest.mark.parametrize("cpu, level", [("qemu64", "scalar"), ("Nehalem", "scalar"), ("Haswell", "avx2")])
+def test_wheel_gives_the_same_bytes_on_cpus_without_avx512_or_avx(installed, cpu, level):
+    # qemu's user mode runs the wheel on an emulated older CPU: no AVX at all (qemu64 is the plain
+    # x86-64 baseline, Nehalem adds SSE4.2), or AVX2 without AVX-512. Any instruction outside its
+    # run-time check would die with SIGILL there; every kernel must give this CPU's bytes.
+    qemu = shutil.which("qemu-x86_64")
+    if qemu is None:
+        pytest.skip("qemu-x86_64 (Debian's qemu-user) is not installed: no older CPU to emulate")
+    _, venv, env, where = installed
+    python = venv / "bin" / "python"
+    numpy = subprocess.run([qemu, "-cpu", cpu, python, "-c", "import numpy"], env=env, cwd=where, capture_output=True, timeout=300)
+    if numpy.returncode != 0:
+        pytest.skip(f"NumPy itself does not run on {cpu} (recent NumPy needs x86-64-v2), so the wheel cannot be tried there")
+    env = {**env, "RAYON_NUM_THREADS": "2"}
+    native = json.loads(_run([python, "-c", DIGESTS], env, where).stdout)
+    emulated = json.loads(_run([qemu, "-cpu", cpu, python, "-c", DIGESTS], env, where, timeout=900).stdout)
+    assert emulated["level"] == level
+    assert set(emulated) == set(native)
+    differ = sorted(k for k in native if k != "level" and emulated[k] != native[k])
+    assert differ == [], f"{cpu} ({level}) differs from this CPU ({native['level']}) on {differ}"
 
 
 def test_full_demo_runs_from_the_wheel(tmp_path):
