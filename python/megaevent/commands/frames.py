@@ -227,7 +227,7 @@ def _single(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
     path = Path(args.input)
     if args.time_unit and path.suffix.lower() not in TIME_UNIT_SUFFIXES:
-        raise _BadArgument(f"--time-unit applies to text and HDF5 files ({', '.join(TIME_UNIT_SUFFIXES)}); {path.suffix or 'this'} "
+        raise _BadArgument(f"--time-unit applies to text and HDF5 files, and Parquet ({', '.join(TIME_UNIT_SUFFIXES)}); {path.suffix or 'this'} "
                            "files give their times in µs")
     opts = {"time_unit": args.time_unit} if args.time_unit else {}
     with EventRecording(path, args.sensor_size, **opts) as rec:

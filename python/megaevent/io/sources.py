@@ -9,7 +9,7 @@ not converted). ``megaevent.io.EventRecording`` adds validation, hot-pixel filte
 Which formats are lazy (read window by window, memory bounded by the window, not the file):
 Prophesee RAW EVT 2.0 (indexed and decoded by the Rust core, :mod:`megaevent.io.evt2`),
 EVT 3.0 (eventcv's sparse byte/time index), HDF5 (binary search on the
-timestamps on disk) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
+timestamps on disk), Parquet (row group by row group) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
 whole when they are opened; AEDAT 2.0 is decoded here, whole, with NumPy.
 """
 
@@ -31,7 +31,8 @@ import numpy as np
 
 from .._numbers import not_whole
 from ..events import EVENT_DTYPE
-from .errors import PASS_SENSOR_SIZE, PASS_TIME_UNIT, MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsupportedFormatError
+from .errors import (PASS_SENSOR_SIZE, PASS_TIME_UNIT, MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsortedEventsError,
+                     UnsupportedFormatError)
 from .headers import SensorSize, read_aedat2_header, read_aedat4_header, read_dat_header, read_raw_header
 
 #: eventcv's ``(N, 4)`` uint64 rows ``x, y, t, p`` seen as records, without a copy.
@@ -575,6 +576,100 @@ def h5py_group() -> type:
 
 
 # --------------------------------------------------------------------------------------------
+# Parquet
+
+
+class ParquetSource(Source):
+    """Columns ``t, x, y, p`` of a Parquet file (the Brisbane-Event-VPR release on HuggingFace:
+    a pandas frame of tonic's DAVIS reading written by fastparquet, ``t`` in absolute µs), read
+    with pyarrow row group by row group. The first and last timestamp of every row group (its
+    statistics, else read once from the ``t`` column alone) index the file, so a read decodes
+    only the row groups that overlap ``[t0, t1)``: memory is bounded by the row groups, not
+    the file. Timestamps must be sorted (checked across row groups here, within them by the
+    recording)."""
+
+    _COLUMNS = ("x", "y", "t", "p")
+
+    def __init__(self, path: Path, time_unit: Optional[str] = None) -> None:
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise RecordingError(path, "reading Parquet needs the pyarrow package: pip install 'megaevent[io]'") from None
+        self.path, self.format = path, "parquet"
+        try:
+            self._file = pq.ParquetFile(path)
+        except Exception as exc:  # pyarrow raises ArrowInvalid / OSError for a damaged file
+            raise TruncatedFileError(path, f"pyarrow cannot open it as Parquet ({exc}); the file is truncated or not Parquet") from None
+        names = list(self._file.schema_arrow.names)
+        missing = [c for c in self._COLUMNS if c not in names]
+        if missing:
+            raise UnsupportedFormatError(path, f"no column(s) {missing}; event Parquet files need columns t, x, y, p, and this one "
+                                               f"has {names}")
+        t_type = self._file.schema_arrow.field("t").type
+        if not (str(t_type).startswith(("int", "uint"))):
+            raise UnsupportedFormatError(path, f"column t is {t_type}; events need integer timestamps (µs)")
+        self.time_unit = time_unit or "us"
+        if self.time_unit not in _NS_PER_UNIT:
+            raise ValueError(f"time_unit must be one of {sorted(_NS_PER_UNIT)}, got {time_unit!r}")
+        md = self._file.metadata
+        self.n_events = int(md.num_rows)
+        self._groups = [g for g in range(md.num_row_groups) if md.row_group(g).num_rows > 0]
+        t_col = names.index("t")
+        firsts, lasts = [], []
+        for g in self._groups:
+            stats = md.row_group(g).column(t_col).statistics
+            if stats is not None and stats.has_min_max:
+                lo, hi = int(stats.min), int(stats.max)
+            else:  # no statistics written: one pass over the t column alone
+                t = self._read_groups([g], ["t"])["t"]
+                lo, hi = int(t.min()), int(t.max())
+            firsts.append(lo)
+            lasts.append(hi)
+        self._first = np.array(firsts, np.int64)
+        self._last = np.array(lasts, np.int64)
+        if len(self._first) > 1 and np.any(self._first[1:] < self._last[:-1]):
+            g = int(np.flatnonzero(self._first[1:] < self._last[:-1])[0])
+            raise UnsortedEventsError(path, f"row group {self._groups[g + 1]} starts at t={self._first[g + 1]} before row group "
+                                            f"{self._groups[g]} ends (t={self._last[g]}); events must be sorted by t")
+        self.sensor_size = None  # the columns say nothing of the sensor
+
+    def _read_groups(self, groups: Sequence[int], columns: Sequence[str]) -> Dict[str, np.ndarray]:
+        try:
+            table = self._file.read_row_groups(list(groups), columns=list(columns))
+        except Exception as exc:
+            raise TruncatedFileError(self.path, f"reading row groups {list(groups)} failed ({exc}); the file is damaged") from None
+        return {c: table.column(c).to_numpy() for c in columns}
+
+    def _to_us(self, t: np.ndarray) -> np.ndarray:
+        k = _NS_PER_UNIT[self.time_unit]
+        t = t.astype(np.int64, copy=False)
+        return t if k == 1_000 else (t // (1_000 // k) if k < 1_000 else t * (k // 1_000))
+
+    def time_range(self) -> Optional[Tuple[int, int]]:
+        if not self.n_events:
+            return None
+        return int(self._to_us(self._first[:1])[0]), int(self._to_us(self._last[-1:])[0])
+
+    def read(self, t0: int, t1: int) -> np.ndarray:
+        if t1 <= t0 or not self.n_events:
+            return np.zeros(0, EVENT_DTYPE)
+        first, last = self._to_us(self._first), self._to_us(self._last)
+        g0 = 0 if t0 <= _START else int(np.searchsorted(last, t0, side="left"))
+        g1 = len(first) if t1 >= _END else int(np.searchsorted(first, t1, side="left"))
+        if g0 >= g1:
+            return np.zeros(0, EVENT_DTYPE)
+        cols = self._read_groups(self._groups[g0:g1], self._COLUMNS)
+        cols["t"] = self._to_us(cols["t"])
+        t = cols["t"]
+        i0 = 0 if t0 <= _START else int(np.searchsorted(t, t0, side="left"))
+        i1 = len(t) if t1 >= _END else int(np.searchsorted(t, t1, side="left"))
+        return _structured({k: v[i0:max(i0, i1)] for k, v in cols.items()})
+
+    def close(self) -> None:
+        getattr(self._file, "close", lambda: None)()  # ParquetFile.close arrived in pyarrow 12
+
+
+# --------------------------------------------------------------------------------------------
 # ROS1 bags
 
 #: ``dvs_msgs/Event`` as ROS1 serialises it: uint16 x, uint16 y, time ts (uint32 s, uint32 ns), bool polarity.
@@ -817,11 +912,12 @@ FORMATS: Tuple[Tuple[str, Tuple[str, ...], str, str], ...] = (
     ("HDF5: Prophesee, NSAVP, DSEC, plain", (".h5", ".hdf5", ".hdf"), "attributes, else given",
      "µs (NSAVP: ns); a units attribute, or the unit given, overrides"),
     ("ROS1 bag: dvs_msgs, event_camera_msgs", (".bag",), "messages", "µs"),
+    ("Parquet: columns t, x, y, p (Brisbane on HuggingFace)", (".parquet",), "given", "µs; the unit given overrides"),
     ("NumPy: x, y, t, p fields or arrays", (".npy", ".npz"), ".npz sensor_size or resolution, else given", "integer µs"),
     ("text: t x y p a line, or a header row", (".txt", ".csv"), "given", "must be given"),
 )
 #: Formats whose unit ``time_unit`` sets: the one text files need, the one HDF5 files override.
-TIME_UNIT_SUFFIXES = (".txt", ".csv", ".h5", ".hdf5", ".hdf")
+TIME_UNIT_SUFFIXES = (".txt", ".csv", ".h5", ".hdf5", ".hdf", ".parquet")
 
 
 def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_unit: Optional[str] = None,
@@ -833,7 +929,7 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
     if path.stat().st_size == 0:
         raise RecordingError(path, "the file is empty (0 bytes): no header and no events")
     if time_unit is not None and suffix not in TIME_UNIT_SUFFIXES:
-        raise RecordingError(path, f"time_unit applies to text and HDF5 files only; {suffix or 'this'} files give their times in µs")
+        raise RecordingError(path, f"time_unit applies to text and HDF5 files only (and Parquet); {suffix or 'this'} files give their times in µs")
     if time_unit is not None and time_unit not in _NS_PER_UNIT:
         raise ValueError(f"time_unit must be one of {sorted(_NS_PER_UNIT)}, got {time_unit!r}")
     if suffix == ".raw":
@@ -850,6 +946,8 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
         return Hdf5Source(path, time_unit=time_unit, layout=hdf5_layout)
     if suffix == ".bag":
         return BagSource(path, topic)
+    if suffix == ".parquet":
+        return ParquetSource(path, time_unit=time_unit)
     if suffix in (".npy", ".npz"):
         return open_numpy(path)
     if suffix in (".txt", ".csv"):
