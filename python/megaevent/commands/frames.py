@@ -98,7 +98,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --hot-pixels: drop pixels above mean + this many std of the event counts (default: %(default)s)")
     p.add_argument("--dataset", default=None, choices=["auto", *ADAPTERS],
                    help="dataset adapter for a folder (default: auto, chosen by the files present)")
-    p.add_argument("--sets", default=None, help="comma-separated window sets to export (default: all)")
+    p.add_argument("--sets", default=None,
+                   help="comma-separated window sets to export: Brisbane traverses, NSAVP sequences (only these are then needed), "
+                        "or database,queries (default: all present)")
+    p.add_argument("--sessions", default=None, help="NYC: comma-separated session folders sensor_data_<date-time> to read (default: all)")
+    p.add_argument("--sweeps", default=None, help="Springfield: comma-separated query sweeps of day, dawn, night (default: day,dawn)")
+    p.add_argument("--camera", default=None, choices=["left", "right"], help="NSAVP: which DVXplorer (default: left)")
+    p.add_argument("--clock", default=None, choices=["video", "utc"],
+                   help="Brisbane event-to-GPS clock: video (GPS = first NMEA sentence + event time - the video beginning, the "
+                        "dataset's) or utc (GPS = event time; give the fitted offsets) (default: video)")
+    p.add_argument("--clock-offsets", default=None, metavar="NAME=S,...",
+                   help="Brisbane: seconds added per traverse to the event time before the GPS is looked up, e.g. "
+                        "sunset1=1.5,daytime=-2 (default: 0)")
     p.add_argument("--gps", default=None, help="GPS file for a single recording: .nmea, .csv, .npy, NSAVP .h5 (default: none)")
     p.add_argument("--gps-time", default="t", help="CSV time column (default: %(default)s)")
     p.add_argument("--gps-time-unit", default="s", help="CSV time unit: s, ms, us, ns or datetime (default: %(default)s)")
@@ -319,10 +330,31 @@ def run(args: argparse.Namespace) -> int:
         logger.removeHandler(notes)
 
 
+def _split(text: Optional[str]) -> Optional[List[str]]:
+    return None if text is None else [s.strip() for s in text.split(",") if s.strip()]
+
+
+def dataset_selection(args: argparse.Namespace, name: str) -> Dict[str, object]:
+    """The adapter keywords of ``--sets``, ``--sessions``, ``--sweeps``, ``--camera``, ``--clock``
+    and ``--clock-offsets`` (a :class:`DatasetOptionError` for one that does not apply to ``name``)."""
+    from ..datasets import DatasetOptionError, parse_offsets, selection_options
+
+    sweeps = _split(getattr(args, "sweeps", None))
+    if sweeps is not None:
+        bad = [w for w in sweeps if w not in ("day", "dawn", "night")]
+        if bad:
+            raise DatasetOptionError(f"--sweeps: unknown sweep(s) {bad}; Springfield's are day, dawn, night")
+    offsets = getattr(args, "clock_offsets", None)
+    return selection_options(name, _split(getattr(args, "sets", None)), clock=getattr(args, "clock", None),
+                             offsets_s=None if offsets is None else parse_offsets(offsets), camera=getattr(args, "camera", None),
+                             sessions=_split(getattr(args, "sessions", None)), sweeps=None if sweeps is None else tuple(sweeps))
+
+
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from .. import frames as _frames
+    from ..datasets.base import DatasetOptionError
     from ..png import encode_png, write_atomic
 
     src = Path(args.input)
@@ -351,8 +383,8 @@ def _run(args: argparse.Namespace) -> int:
 
             if args.time_unit:
                 raise _BadArgument("--time-unit applies to a single recording; a dataset adapter knows its files' units")
-            kw = {}
             chosen = detect(src) if (args.dataset or "auto") == "auto" else args.dataset
+            kw = dataset_selection(args, chosen)
             if chosen in ("brisbane", "nsavp", "generic"):
                 kw["window_us"] = int(args.window_ms * 1000)
                 if args.stride_ms is not None:
@@ -374,7 +406,7 @@ def _run(args: argparse.Namespace) -> int:
             if args.dataset:
                 raise _BadArgument("--dataset needs a folder")
             sets, pairs, size, rng = _single(args)
-    except _BadArgument as exc:
+    except (_BadArgument, DatasetOptionError) as exc:
         return _error(str(exc), 2)
     except (ValueError, OSError) as exc:  # FileNotFoundError, RecordingError and DatasetFileError among them
         return _error(str(exc), 1)

@@ -10,10 +10,12 @@ and where it was expected.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any, Dict, Type, Union
+import fnmatch
 
-from .base import Dataset, DatasetFileError, Pair, RecordingRef, WindowSet
+from pathlib import Path
+from typing import Any, Dict, Optional, Sequence, Type, Union
+
+from .base import Dataset, DatasetFileError, DatasetOptionError, Pair, RecordingRef, WindowSet
 from .brisbane import Brisbane
 from .generic import Generic
 from .nsavp import Nsavp
@@ -28,18 +30,77 @@ def detect(root: Union[str, Path]) -> str:
     root = Path(root)
     if not root.is_dir():
         raise DatasetFileError(f"dataset folder {root} does not exist")
-    if (root / "database").is_dir() and (root / "queries").is_dir():
-        return "springfield"
+    if any((r / "database").is_dir() and (r / "queries").is_dir() for r in (root, root / "raw")):
+        return "springfield"  # the dataset's layout, or Event-LAB's raw/ folder
     if (root / "positions.csv").is_file():
         return "generic"
-    if root.name.startswith("sensor_data_") or next(root.rglob("GPS_data_*.csv"), None) is not None:
+    names = [p.name for p in root.rglob("*")]  # one walk of the tree
+
+    def has(*patterns: str) -> bool:
+        return any(fnmatch.fnmatchcase(n, pat) for pat in patterns for n in names)
+
+    if root.name.startswith("sensor_data_") or has("GPS_data_*.csv", "sensor_data_*"):
         return "nyc"
-    if next(root.rglob("*_dvxplorer_*.h5"), None) is not None:
+    if has("*_dvxplorer_*.h5", "*_applanix.h5", "*_ground_truth.h5", "*_ground_truth.hdf5"):
         return "nsavp"
-    if next(root.rglob("dvs_vpr_*"), None) is not None or next(root.rglob("*_concat.nmea"), None) is not None:
+    if has("dvs_vpr_*", "*_concat.nmea", "*_ground_truth.nmea"):
         return "brisbane"
-    raise DatasetFileError(f"cannot tell which dataset {root} holds: no database/+queries/ (Springfield), positions.csv (generic), "
-                           "GPS_data_*.csv (NYC), *_dvxplorer_*.h5 (NSAVP) or dvs_vpr_* (Brisbane) below it")
+    raise DatasetFileError(f"cannot tell which dataset {root} holds: no database/+queries/ or raw/database/+raw/queries/ (Springfield), "
+                           "positions.csv (generic), GPS_data_*.csv or sensor_data_* (NYC), *_dvxplorer_*.h5, *_applanix.h5 or "
+                           "*_ground_truth.h5 (NSAVP), dvs_vpr_*, *_concat.nmea or *_ground_truth.nmea (Brisbane) below it")
+
+
+#: What each adapter reads for the selections of ``megaevent frames`` / ``megaevent eval``: the
+#: keyword ``--sets`` becomes (None: the sets are filtered after they are built) and the options
+#: that apply to it.
+SELECTIONS: Dict[str, Dict[str, Any]] = {
+    "brisbane": {"sets": "traverses", "options": ("clock", "offsets_s")},
+    "nsavp": {"sets": "sequences", "options": ("camera",)},
+    "nyc": {"sets": None, "options": ("sessions",)},
+    "springfield": {"sets": None, "options": ("sweeps",)},
+    "generic": {"sets": None, "options": ()},
+}
+OPTION_FLAGS = {"clock": "--clock", "offsets_s": "--clock-offsets", "camera": "--camera", "sessions": "--sessions", "sweeps": "--sweeps"}
+
+
+def parse_offsets(text: str) -> Dict[str, float]:
+    """``"sunset1=1.5,daytime=-2"`` as ``{"sunset1": 1.5, "daytime": -2.0}`` (seconds)."""
+    out: Dict[str, float] = {}
+    for item in (i.strip() for i in text.split(",")):
+        if not item:
+            continue
+        name, eq, value = item.partition("=")
+        try:
+            if not eq or not name.strip():
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise DatasetOptionError(f"--clock-offsets: {item!r} is not NAME=SECONDS (e.g. sunset1=1.5,daytime=-2)") from None
+    return out
+
+
+def selection_options(name: str, sets: Optional[Sequence[str]] = None, **given: Any) -> Dict[str, Any]:
+    """Adapter keywords for the selections given (``None`` values are not given): ``sets``
+    becomes the adapter's traverses or sequences where it has them; an option the adapter
+    does not take is a :class:`DatasetOptionError` naming the datasets it applies to."""
+    sel = SELECTIONS[name]
+    kw: Dict[str, Any] = {}
+    for key, value in given.items():
+        if value is None:
+            continue
+        if key not in sel["options"]:
+            users = [n for n, s in SELECTIONS.items() if key in s["options"]]
+            raise DatasetOptionError(f"{OPTION_FLAGS.get(key, key)} applies to the {' and '.join(users)} dataset(s), not {name}")
+        kw[key] = list(value) if isinstance(value, (list, tuple)) else value
+    if sets is not None and sel["sets"] is not None:
+        if name == "brisbane":
+            from .brisbane import TRAVERSES
+
+            unknown = [s for s in sets if s not in TRAVERSES]
+            if unknown:
+                raise DatasetOptionError(f"unknown Brisbane traverse(s) {unknown}; the six are {list(TRAVERSES)}")
+        kw[sel["sets"]] = list(sets)
+    return kw
 
 
 def open_dataset(root: Union[str, Path], name: str = "auto", **options: Any) -> Dataset:
@@ -49,5 +110,5 @@ def open_dataset(root: Union[str, Path], name: str = "auto", **options: Any) -> 
     return ADAPTERS[name](Path(root), **options)
 
 
-__all__ = ["ADAPTERS", "Brisbane", "Dataset", "DatasetFileError", "Generic", "Nsavp", "Nyc", "Pair", "RecordingRef",
+__all__ = ["ADAPTERS", "Brisbane", "Dataset", "DatasetFileError", "DatasetOptionError", "SELECTIONS", "parse_offsets", "selection_options", "Generic", "Nsavp", "Nyc", "Pair", "RecordingRef",
            "Springfield", "WindowSet", "detect", "open_dataset"]

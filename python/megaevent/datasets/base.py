@@ -26,6 +26,10 @@ class DatasetFileError(FileNotFoundError):
     """A file the dataset layout needs is missing (or misnamed); the message says which and where."""
 
 
+class DatasetOptionError(ValueError):
+    """A selection (sets, sessions, camera, clock) that does not apply to the dataset, or names what it does not have."""
+
+
 def require(path: Path, dataset: str, what: str, *alternatives: Path) -> Path:
     """``path`` (or the first existing alternative); else a :class:`DatasetFileError` naming
     the file, where it was expected and, for a near miss, the file that is there instead."""
