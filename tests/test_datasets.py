@@ -234,12 +234,13 @@ def test_nyc_places_are_gps_fixes_inside_recordings_split_10_percent_by_seed(tmp
     assert ds.pairs()[0].name == "database-vs-queries"
 
 
-def test_nyc_session_with_only_the_zip_says_to_extract_it(tmp_path: Path):
+def test_nyc_session_with_a_damaged_zip_names_it(tmp_path: Path):
+    # the archives are read in place now (no "extract them" message); one that is not a zip is named
     folder = tmp_path / "sensor_data_2022-12-06_18-27-21"
     folder.mkdir()
     (folder / "GPS_data_2022-12-06_18-27-22.csv").write_text("Longitude,Latitude,HeadMotion,Timestamp\n")
     (folder / "data_2022-12-06_18-27-24.zip").write_bytes(b"PK")
-    with pytest.raises(DatasetFileError, match="extract the .raw files from data_2022-12-06_18-27-24.zip"):
+    with pytest.raises(DatasetFileError, match=r"data_2022-12-06_18-27-24\.zip is not a readable zip archive"):
         Nyc(tmp_path).window_sets()
 
 

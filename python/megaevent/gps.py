@@ -433,7 +433,8 @@ def naive_time_us(text: str, fmt: str, utc_offset_s: float = 0.0) -> int:
 def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat", lon: Optional[str] = "lon",
                  easting: Optional[str] = None, northing: Optional[str] = None, zone: Optional[Union[UtmZone, Tuple[int, str]]] = None,
                  time_unit: str = "s", time_format: Optional[str] = None, utc_offset_s: float = 0.0,
-                 valid: Optional[str] = None, delimiter: Optional[str] = None, zero_is_missing: bool = True) -> Track:
+                 valid: Optional[str] = None, delimiter: Optional[str] = None, zero_is_missing: bool = True,
+                 skip_cut_last_row: bool = False) -> Track:
     """A track from a CSV file with a header row.
 
     ``time`` names the time column: numbers in ``time_unit`` (``s``, ``ms``, ``us``, ``ns``) or,
@@ -444,7 +445,9 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
     ``valid`` names an optional column whose non-zero rows are usable (rows with empty or
     non-numeric positions are unusable, and so, with ``zero_is_missing``, are latitude 0 and
     longitude 0 together: receivers without a fix write that). An empty or non-finite time is an
-    error naming the file and line (such a row cannot be placed in time). Column names are matched
+    error naming the file and line (such a row cannot be placed in time), except, with
+    ``skip_cut_last_row``, in the last row when it is cut short (fewer cells than the header, or a
+    time that does not read: a logger stopped mid-line), which is skipped with a warning. Column names are matched
     case-insensitively; a UTF-8 byte-order mark (Excel) is ignored."""
     path = Path(path)
     if not path.is_file():
@@ -467,6 +470,21 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
         return lower[name.lower()]
 
     kept = [k for k in range(1, len(rows)) if any(c.strip() for c in rows[k])]
+    if skip_cut_last_row and kept:
+        last = rows[kept[-1]]
+        cell = last[col(time)] if col(time) < len(last) else ""
+        try:
+            cut = len(last) < len(header) or not cell.strip()
+            if not cut:
+                _parse_times([cell], time_unit, time_format, utc_offset_s, str(path))
+        except ValueError:
+            cut = True
+        if cut:
+            import logging
+
+            logging.getLogger("megaevent.gps").warning("%s: the last row (line %d, %r) is cut short; skipped", path, row_lines[kept[-1]],
+                                                       ",".join(last))
+            kept = kept[:-1]
     body = [rows[k] for k in kept]
 
     def values(i: int) -> np.ndarray:

@@ -68,8 +68,14 @@ class RecordingRef:
     #: Where the intensity frames recorded beside the events are (Real2Sim): ``path`` (default:
     #: the recording itself; ``None``: the layout has none) and the bag's image ``topic``.
     intensity: Dict[str, Any] = field(default_factory=dict)
+    #: The file inside the zip archive ``path`` that holds the events (NYC-Event-VPR), or None.
+    member: Optional[str] = None
 
     def open(self, **overrides: Any) -> EventRecording:
+        if self.member is not None:
+            from ..io.sources import open_zip_member
+
+            return open_zip_member(self.path, self.member, self.sensor_size, name=self.name, **{**self.options, **overrides})
         return EventRecording(self.path, self.sensor_size, name=self.name, **{**self.options, **overrides})
 
     def open_intensity(self) -> IntensityVideo:

@@ -959,3 +959,81 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
         return EventcvSource(path, "text", None, time_unit=time_unit)
     known = sorted({e for _, exts, _, _ in FORMATS for e in exts})
     raise UnsupportedFormatError(path, f"unknown event file extension {suffix!r}; read are {', '.join(known)}")
+
+
+# --------------------------------------------------------------------------------------------
+# Recordings inside zip archives (NYC-Event-VPR ships its .raw files zipped)
+
+#: Free space left on the temporary file system after a spool (bytes), so a spool never fills it.
+SPOOL_RESERVE = 1 << 30
+
+
+def open_zip_member(archive: Path, member: str, sensor_size: Optional[SensorSize] = None, **options: Any) -> Any:
+    """An :class:`~megaevent.io.EventRecording` of one file inside a zip archive, without asking
+    anyone to extract it. The member is spooled, in 16 MiB pieces, to a temporary file (in
+    ``TMPDIR``; refused when it would leave less than :data:`SPOOL_RESERVE` bytes free there),
+    opened, and removed at once: the readers of ``.raw`` (eventcv, the Rust EVT 2.0 index) map or
+    index the file when they open it and never reopen the path, so no spool outlives the opening,
+    however the process ends. Where an open file cannot be removed (Windows) it goes at ``close()``
+    or exit. Errors name ``archive/member``."""
+    from .recording import EventRecording
+
+    shown = archive / member
+    try:
+        zf = zipfile.ZipFile(archive)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise TruncatedFileError(archive, f"not a readable zip archive ({exc})") from None
+    with zf:
+        try:
+            info = zf.getinfo(member)
+        except KeyError:
+            raise RecordingError(archive, f"holds no {member}") from None
+        tmpdir = tempfile.gettempdir()
+        free = shutil.disk_usage(tmpdir).free
+        if info.file_size + SPOOL_RESERVE > free:
+            raise RecordingError(shown, f"reading it from the archive spools its {info.file_size / 2**30:.1f} GiB to {tmpdir}, which has "
+                                        f"{free / 2**30:.1f} GiB free; point TMPDIR at a larger disk, or extract the archive")
+        fd, name = tempfile.mkstemp(prefix="megaevent-zip-", suffix=Path(member).suffix)
+        tmp = Path(name)
+        remove = functools.partial(_unlink_quietly, tmp)
+        atexit.register(remove)
+        undo_sigterm = _remove_on_sigterm(tmp)
+        try:
+            with os.fdopen(fd, "wb") as out, zf.open(info) as src:
+                shutil.copyfileobj(src, out, 16 << 20)
+        except (OSError, zipfile.BadZipFile, EOFError) as exc:
+            remove()
+            atexit.unregister(remove)
+            undo_sigterm()
+            raise TruncatedFileError(shown, f"cannot be read from the archive ({exc}); the archive is truncated or damaged") from None
+        except BaseException:
+            remove()
+            atexit.unregister(remove)
+            undo_sigterm()
+            raise
+    try:
+        rec = EventRecording(tmp, sensor_size, **options)
+    except RecordingError as exc:
+        remove()
+        atexit.unregister(remove)
+        raise type(exc)(shown, str(exc).split(": ", 1)[-1]) from None
+    except BaseException:
+        remove()
+        atexit.unregister(remove)
+        raise
+    finally:
+        undo_sigterm()
+    rec.path = rec.source.path = shown  # messages name the archive's file, not the spool
+    try:
+        os.unlink(tmp)
+    except OSError:  # an open file cannot be removed here (Windows): close() or atexit removes it
+        closing = rec.source.close
+
+        def close_and_remove() -> None:
+            closing()
+            remove()
+
+        rec.source.close = close_and_remove  # type: ignore[method-assign]
+    else:
+        atexit.unregister(remove)
+    return rec
