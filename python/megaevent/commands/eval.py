@@ -57,6 +57,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", default=None, help="descriptor cache folder (default: OUT/cache)")
     p.add_argument("--stride", type=positive_int, default=None, help="every N-th window of a dataset set (pooled default: 5)")
     p.add_argument("--window-ms", type=positive_float, default=50.0, help="dataset window length (default: %(default)s)")
+    p.add_argument("--clock", default=None, choices=["video", "utc"],
+                   help="Brisbane event-to-GPS clock, as megaevent frames --clock (default: video)")
+    p.add_argument("--clock-offsets", default=None, metavar="NAME=S,...",
+                   help="Brisbane: seconds added per traverse to the event time before the GPS is looked up (default: 0)")
+    p.add_argument("--camera", default=None, choices=["left", "right"], help="NSAVP: which DVXplorer (default: left)")
+    p.add_argument("--sessions", default=None, help="NYC: comma-separated session folders to read (default: all)")
+    p.add_argument("--sweeps", default=None, help="Springfield: comma-separated query sweeps (default: day,dawn; pooled: all three)")
     p.add_argument("--percentile", type=float, default=99.0, help="accumulate normalisation percentile of dataset windows")
     p.add_argument("--label", default=None, help="row label of the results table (default: the checkpoint's name)")
     p.add_argument("--no-figures", action="store_true")
@@ -72,11 +79,13 @@ def _dataset_pairs(args: argparse.Namespace, data: Path) -> List[Tuple[str, Any,
     """The (name, reference, query) frame sets of a dataset's protocol."""
     import numpy as np
 
-    from ..datasets import detect, open_dataset
+    from ..datasets import DatasetFileError, detect, open_dataset
     from ..eval.sets import intensity_set, pool, subset, window_set
 
+    from .frames import dataset_selection
+
     name = detect(data) if (args.dataset or "auto") == "auto" else args.dataset
-    kw: Dict[str, Any] = {"window_us": int(args.window_ms * 1000)}
+    kw: Dict[str, Any] = {"window_us": int(args.window_ms * 1000), **dataset_selection(args, name)}
     # the authors subsample only their pooled Brisbane (every 5th window)
     stride = args.stride or (5 if (args.protocol, name) == ("pooled", "brisbane") else 1)
     if args.i2e:
@@ -88,20 +97,39 @@ def _dataset_pairs(args: argparse.Namespace, data: Path) -> List[Tuple[str, Any,
     frames = functools.partial(kind, **opts)
     if args.protocol == "paper":
         ds = open_dataset(data, name, **kw)
-        return [(p.name, frames(p.reference), frames(p.query)) for p in ds.pairs()]
-    if name == "brisbane":  # query sunset1 against the five other traverses
-        from ..datasets.brisbane import TRAVERSES
+        pairs = ds.pairs()
+        if name in ("brisbane", "nsavp"):
+            from ..datasets import brisbane, nsavp
 
-        sets = open_dataset(data, name, traverses=list(TRAVERSES), **kw).window_sets()
-        ref = pool("pooled", [sets[t] for t in TRAVERSES if t != "sunset1"])
-        return [("sunset1-vs-pooled", frames(ref), frames(sets["sunset1"]))]
-    if name == "nsavp":  # query R0_FA0 against the five other R0 sequences
-        others = ["R0_FN0", "R0_FS0", "R0_RA0", "R0_RN0", "R0_RS0"]
-        sets = open_dataset(data, name, pairs=[(o, "R0_FA0") for o in others], **kw).window_sets()
-        ref = pool("pooled", [sets[o] for o in others])
-        return [("R0_FA0-vs-pooled", frames(ref), frames(sets["R0_FA0"]))]
+            protocol = brisbane.PROTOCOL if name == "brisbane" else nsavp.PROTOCOL
+            have = set(ds.window_sets())
+            skipped = [f"{r}-vs-{q} (missing {', '.join(s for s in (r, q) if s not in have)})" for r, q in protocol
+                       if not {r, q} <= have]
+            if skipped:
+                print(f"megaevent eval: note: {data}: the paper pairs {'; '.join(skipped)} are not run: their recordings are not there",
+                      file=sys.stderr)
+        return [(p.name, frames(p.reference), frames(p.query)) for p in pairs]
+    if name in ("brisbane", "nsavp"):  # query sunset1 / R0_FA0 against the five others, every one needed
+        if name == "brisbane":
+            from ..datasets.brisbane import TRAVERSES
+
+            query, others, what = "sunset1", [t for t in TRAVERSES if t != "sunset1"], "traverse"
+        else:
+            query, others, what = "R0_FA0", ["R0_FN0", "R0_FS0", "R0_RA0", "R0_RN0", "R0_RS0"], "sequence"
+        ds = open_dataset(data, name, **{k: v for k, v in kw.items() if k not in ("traverses", "sequences")})
+        present = ds.present()
+        missing = [t for t in [query] + others if t not in present]
+        if missing:
+            hint = " (the HuggingFace parquet release has no night traverse: take it from the Zenodo bag or the HDF5 re-release)" \
+                if "night" in missing else ""
+            raise DatasetFileError(f"{data}: the pooled {name} protocol queries {query} against {', '.join(others)}, and the event "
+                                   f"recording of {what} {', '.join(missing)} is not there{hint}; --protocol paper runs the pairs present")
+        key = "traverses" if name == "brisbane" else "sequences"
+        sets = open_dataset(data, name, **{**kw, key: [query] + others}).window_sets()
+        ref = pool("pooled", [sets[t] for t in others])
+        return [(f"{query}-vs-pooled", frames(ref), frames(sets[query]))]
     if name == "springfield":  # the 7 database sessions against each query sweep
-        sets = open_dataset(data, name, sweeps=("day", "dawn", "night"), **kw).window_sets()
+        sets = open_dataset(data, name, **{"sweeps": ("day", "dawn", "night"), **kw}).window_sets()
         db, queries = frames(sets["database"]), frames(sets["queries"])
         names = sets["queries"].recording_names()
         sweeps = [sw for sw in ("day", "dawn", "night") if any(n.startswith(f"queries/query_{sw}/") for n in names)]
@@ -201,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as exc:
         return _fail(f"megaevent eval needs the eval extra{'' if args.baseline else ' and the model extra'} ({exc.name} is "
                      f"missing): pip install 'megaevent[{'eval' if args.baseline else 'model,eval'}]'", 2)
+    from ..datasets.base import DatasetOptionError
     from ..eval.evaluate import clear_report, score_pair, write_report
     from ..eval.sets import open_set
 
@@ -249,6 +278,8 @@ def run(args: argparse.Namespace) -> int:
                 "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
                 "device": _device_name(device), "world_size": world, "timings": {"total_s": time.perf_counter() - started}}
         write_report(out, results, meta, label=label, seed=args.seed, figures_on=not args.no_figures)
+    except DatasetOptionError as exc:
+        return _fail(str(exc), 2)
     except (ValueError, FileNotFoundError, RuntimeError) as exc:  # SetError, DescriptorError, CheckpointMismatchError, DatasetFileError ...
         return _fail(str(exc))
     except OSError as exc:

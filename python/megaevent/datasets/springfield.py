@@ -9,6 +9,10 @@ each session with ``partitions.jsonl`` (one JSON record per line; ``{"type": "cl
 (``time_laptop_ns, lat, lon, in_gap``); ``queries/query_slices.csv`` (``sweep, session,
 slice_index``) lists the query windows.
 
+Event-LAB keeps these files under ``springfield_event/raw/``, beside folders that hold only
+manifests: given the parent, the adapter reads ``raw/``. ``sweeps`` picks the query sweeps (day,
+dawn and night; the paper's protocol uses day and dawn, the default).
+
 Clocks: laptop time (ns) = ``alpha * 1000 * camera µs + beta_prime_ns + delta_ns``; a fix next
 to a gap sample (``in_gap`` non-zero) is not used. Protocol (brief §7): the database is every
 window of every kept partition of the 7 database sessions, consecutive from the partition's
@@ -31,6 +35,7 @@ from ..gps import Clock, Track
 from .base import Dataset, DatasetFileError, Pair, RecordingRef, WindowSet, assemble, locate, require, shared_zone, tile
 
 SENSOR_SIZE = (1280, 720)
+SWEEPS = ("day", "dawn", "night")
 SLICE_US = 50_000  # query_slices.csv indexes 50 ms windows
 #: Every file of the layout is read as UTF-8 less a leading byte-order mark (Excel writes one; as
 #: plain UTF-8 it would rename the first CSV column and make the first JSON line invalid).
@@ -78,18 +83,23 @@ class Springfield(Dataset):
 
     def __init__(self, root: Path, *, window_us: int = 50_000, sweeps: Tuple[str, ...] = ("day", "dawn")) -> None:
         super().__init__(root)
-        self.window_us, self.sweeps = window_us, sweeps
+        bad = [w for w in sweeps if w not in SWEEPS]
+        if bad:
+            raise ValueError(f"unknown Springfield sweep(s) {bad}; the sweeps are {list(SWEEPS)}")
+        self.window_us, self.sweeps = window_us, tuple(sweeps)
+        # Event-LAB's raw/ folder, when given its parent
+        self.data = self.root / "raw" if not (self.root / "database").is_dir() and (self.root / "raw" / "database").is_dir() else self.root
 
     def _build(self) -> Dict[str, WindowSet]:
-        db_root = self.root / "database"
+        db_root = self.data / "database"
         if not db_root.is_dir():
             raise DatasetFileError(f"{self.name}: the database folder is missing: expected {db_root}")
         db_sessions = sorted(p for p in db_root.iterdir() if p.is_dir())
-        slices_path = require(self.root / "queries" / "query_slices.csv", self.name, "the query list")
+        slices_path = require(self.data / "queries" / "query_slices.csv", self.name, "the query list")
         with open(slices_path, newline="", encoding=ENCODING) as f:
             slices = [r for r in csv.DictReader(f) if r.get("sweep") in self.sweeps]
         q_sessions = list(dict.fromkeys((r["sweep"], r["session"]) for r in slices))
-        q_dirs = [self.root / "queries" / f"query_{sw}" / s for sw, s in q_sessions]
+        q_dirs = [self.data / "queries" / f"query_{sw}" / s for sw, s in q_sessions]
         clocks = [session_clock(s, self.name) for s in db_sessions + q_dirs]
         zone, tracks = shared_zone([c[0] for c in clocks])
 
@@ -115,7 +125,7 @@ class Springfield(Dataset):
             start = np.round(centre - self.window_us / 2).astype(np.int64)
             q_parts.append(locate(len(q_recs), np.stack([start, start + self.window_us], 1), track, clock, "centre"))
             q_recs.append(RecordingRef(path, f"queries/query_{sweep}/{sname}/{name}", SENSOR_SIZE))
-        sets["queries"] = assemble("queries", q_recs, q_parts, zone, "centre", {"sweeps": list(self.sweeps)})
+        sets["queries"] = assemble("queries", q_recs, q_parts, zone, "centre", {"sweeps": ",".join(self.sweeps)})
         return sets
 
     def pairs(self) -> List[Pair]:

@@ -152,9 +152,25 @@ def write_report(out: PathLike, results: Sequence[PairResult], meta: Dict[str, A
     return report
 
 
+def _jsonable(value: Any) -> Any:
+    """NumPy scalars and containers of them as plain JSON values (NaN as None)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value if isinstance(value, (str, int, float, bool)) or value is None else str(value)
+
+
 def _set_entry(frames: FrameSet) -> Dict[str, Any]:
     """What the report says of a set: its name, source, size and, for I2E frames, how they were made."""
     entry: Dict[str, Any] = {"name": frames.name, "source": frames.source, "frames": len(frames)}
+    meta = getattr(frames, "windows_meta", None) or getattr(getattr(frames, "parent", None), "windows_meta", None)
+    if meta:  # a dataset's windows: the clock convention, offsets and files they were placed with
+        entry["windows"] = _jsonable(meta)
     if frames.options.get("i2e"):
         entry["i2e"] = {k: v for k, v in frames.options.items() if k != "i2e"}
     return entry

@@ -300,6 +300,7 @@ def window_set(ws: Any, *, percentile: float = 99.0, stride: int = 1, hot_pixel_
     s = WindowFrames(ws.name, ", ".join(str(r.path) for r in ws.recordings), ws.positions().astype(np.float64), labels,
                      str(ws.zone) if ws.zone else None, fp, options)
     s.windows = ws
+    s.windows_meta = dict(ws.meta)  # how the windows were placed (a dataset's clock, offsets, files): the report says it
     return s
 
 
@@ -390,6 +391,7 @@ def intensity_set(ws: Any, *, variant: str = "saccade", seed: int = 0, percentil
     s = IntensityWindows(ws.name, ", ".join(str(p) for p in sources), ws.positions()[rows].astype(np.float64), labels,
                          str(ws.zone) if ws.zone else None, fp, options)
     s.recordings, s.recording, s.frame_time = list(refs), ws.recording[rows], frame_time[rows]
+    s.windows_meta = dict(ws.meta)
     return s
 
 
@@ -438,7 +440,7 @@ def pool(name: str, sets: Sequence[Any]) -> Any:
     if len(zones) > 1:
         raise SetError(f"cannot pool {[s.name for s in sets]}: they lie in different UTM zones {sorted(zones)}")
     return WindowSet(name, recordings, *(np.concatenate(cols[k]) for k in cols), sets[0].zone, sets[0].convention,
-                     sum(s.dropped for s in sets), {"pooled": [s.name for s in sets]})
+                     sum(s.dropped for s in sets), {"pooled": [s.name for s in sets], "members": {s.name: dict(s.meta) for s in sets}})
 
 
 def check_pair(reference: FrameSet, query: FrameSet) -> None:
