@@ -45,6 +45,16 @@ def _formats() -> str:
     return "Input formats (given: --sensor-size W H, --time-unit U):\n" + "\n".join(rows)
 
 
+def _layouts() -> str:
+    import textwrap
+
+    from ..datasets import LAYOUTS
+
+    rows = [textwrap.fill(f"{name}: {text}", 100, initial_indent="  ", subsequent_indent="    ", break_on_hyphens=False,
+                          break_long_words=False) for name, text in LAYOUTS]
+    return "Dataset folders (--dataset NAME, or auto: chosen by the files present):\n" + "\n".join(rows)
+
+
 def _epilog() -> str:
     import textwrap
 
@@ -66,6 +76,7 @@ def _epilog() -> str:
              "preview, their channels side by side: " + "; ".join(f"{k}: {v}" for k, v in CHANNELS.items())
              + ". --format npz keeps their values."),
         _formats(),
+        _layouts(),
         para(EXIT_STATUS),
     ])
 

@@ -63,6 +63,29 @@ SELECTIONS: Dict[str, Dict[str, Any]] = {
 OPTION_FLAGS = {"clock": "--clock", "offsets_s": "--clock-offsets", "camera": "--camera", "sessions": "--sessions", "sweeps": "--sweeps"}
 
 
+#: The layouts each adapter reads and how a user picks what to read (``megaevent frames --help``).
+LAYOUTS = (
+    ("brisbane", "Brisbane-Event-VPR, sets = traverses sunset1, sunset2, daytime, night, morning, sunrise (default: those present; "
+                 "--sets names the ones to read, only those are needed). Zenodo: dvs_vpr_<date-time>.bag + <date>_<time>-<name>_concat.nmea; "
+                 "HuggingFace: dvs_vpr_<date-time>_no_hot_pixels_nobursts_denoised.parquet + dvs_vpr_<date-time>.nmea, or "
+                 "dvs_vpr_<date-time>.hdf5 + _hot_pixels.txt; Event-LAB: <name>/<name>.hdf5, <name>_hot_pixels.txt, "
+                 "<name>_ground_truth.nmea. --clock video (default: GPS time = first NMEA sentence + event time - the "
+                 "video's first frame, the dataset's own table) or utc (the NMEA read as UTC, the MegaEvent authors' way), "
+                 "--clock-offsets name=seconds,... added to the event time (their fitted offsets); the manifest records both."),
+    ("nsavp", "NSAVP, sets = sequences R0_FA0, R0_FS0, ... (default: those present). nsavp_tools: <seq>/<seq>_dvxplorer_left.h5, "
+              "<seq>_dvxplorer_right.h5 (--camera right), <seq>_applanix.h5; Event-LAB: <seq>/<seq>.hdf5 or .h5 and "
+              "<seq>_ground_truth.h5 or .hdf5 (one camera, read as the left)."),
+    ("nyc", "NYC-Event-VPR, sets = database, queries (a seeded 10 % of the places). sensor_data_<date-time>/ with "
+            "GPS_data_<date-time>.csv and data_<date-time>.zip, whose .raw files are read from inside the archive (or extracted "
+            ".raw files); Event-LAB: raw/<session>/events/ + hub/NYC-Event-VPR_raw_data/<session>/. --sessions picks sessions; "
+            "a session without event data is skipped with a warning."),
+    ("springfield", "Springfield-Event-VPR, sets = database, queries. database/<session>/, queries/query_<sweep>/<session>/ "
+                    "(query_day, query_dawn, query_night), queries/query_slices.csv; Event-LAB's raw/database, raw/queries are "
+                    "found from their parent. --sweeps day,dawn,night (default: day,dawn)."),
+    ("generic", "any folder of recordings with positions.csv (recording, t, lat, lon or easting, northing, optional split)."),
+)
+
+
 def parse_offsets(text: str) -> Dict[str, float]:
     """``"sunset1=1.5,daytime=-2"`` as ``{"sunset1": 1.5, "daytime": -2.0}`` (seconds)."""
     out: Dict[str, float] = {}
@@ -92,13 +115,14 @@ def selection_options(name: str, sets: Optional[Sequence[str]] = None, **given: 
             users = [n for n, s in SELECTIONS.items() if key in s["options"]]
             raise DatasetOptionError(f"{OPTION_FLAGS.get(key, key)} applies to the {' and '.join(users)} dataset(s), not {name}")
         kw[key] = list(value) if isinstance(value, (list, tuple)) else value
-    if sets is not None and sel["sets"] is not None:
-        if name == "brisbane":
-            from .brisbane import TRAVERSES
+    if name == "brisbane":
+        from .brisbane import TRAVERSES
 
-            unknown = [s for s in sets if s not in TRAVERSES]
+        for flag, names in (("--sets", sets or []), ("--clock-offsets", kw.get("offsets_s", {}))):
+            unknown = [s for s in names if s not in TRAVERSES]
             if unknown:
-                raise DatasetOptionError(f"unknown Brisbane traverse(s) {unknown}; the six are {list(TRAVERSES)}")
+                raise DatasetOptionError(f"{flag}: unknown Brisbane traverse(s) {unknown}; the six are {list(TRAVERSES)}")
+    if sets is not None and sel["sets"] is not None:
         kw[sel["sets"]] = list(sets)
     return kw
 
@@ -110,5 +134,5 @@ def open_dataset(root: Union[str, Path], name: str = "auto", **options: Any) -> 
     return ADAPTERS[name](Path(root), **options)
 
 
-__all__ = ["ADAPTERS", "Brisbane", "Dataset", "DatasetFileError", "DatasetOptionError", "SELECTIONS", "parse_offsets", "selection_options", "Generic", "Nsavp", "Nyc", "Pair", "RecordingRef",
+__all__ = ["ADAPTERS", "LAYOUTS", "Brisbane", "Dataset", "DatasetFileError", "DatasetOptionError", "SELECTIONS", "parse_offsets", "selection_options", "Generic", "Nsavp", "Nyc", "Pair", "RecordingRef",
            "Springfield", "WindowSet", "detect", "open_dataset"]

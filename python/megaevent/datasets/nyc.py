@@ -33,7 +33,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from ..gps import Track, naive_time_us, read_gps_csv
-from .base import Dataset, DatasetFileError, Pair, RecordingRef, WindowSet, assemble, shared_zone
+from .base import Dataset, DatasetFileError, DatasetOptionError, Pair, RecordingRef, WindowSet, assemble, shared_zone
 
 log = logging.getLogger(__name__)
 NAME_TIME = re.compile(r"(?:data|event)_(\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2})\.raw$")
@@ -61,7 +61,7 @@ class Nyc(Dataset):
         if self.only is not None:
             missing = [s for s in self.only if s not in found]
             if missing:
-                raise DatasetFileError(f"{self.name}: session folder(s) {missing} not found below {self.root}; it has {sorted(found)}")
+                raise DatasetOptionError(f"{self.name}: session folder(s) {missing} not found below {self.root}; it has {sorted(found)}")
             found = {k: v for k, v in found.items() if k in self.only}
         if not found:
             raise DatasetFileError(f"{self.name}: no session folder sensor_data_<date-time>/ below {self.root}")
