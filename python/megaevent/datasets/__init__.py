@@ -4,8 +4,10 @@
 sessions or splits (windows of recordings, each with a UTM position) and whose ``pairs()`` are
 the reference/query protocols of the brief (§7). ``name`` is ``brisbane``, ``nsavp``, ``nyc``,
 ``springfield`` or ``generic`` (a folder of recordings plus a CSV of positions); ``auto`` picks
-by the files present. A missing or misnamed file raises :class:`DatasetFileError` naming the file
-and where it was expected.
+by the files present (every release layout of :data:`LAYOUTS`). A missing or misnamed file raises
+:class:`DatasetFileError` naming the file and where it was expected; :func:`selection_options`
+turns the command line's ``--sets``, ``--sessions``, ``--sweeps``, ``--camera``, ``--clock`` and
+``--clock-offsets`` into adapter keywords.
 """
 
 from __future__ import annotations
