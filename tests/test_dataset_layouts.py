@@ -513,3 +513,39 @@ def test_frames_help_names_the_layouts_and_selections_in_a_subprocess(tmp_path: 
                    "data_<date-time>.zip", "raw/<session>/events/", "query_night", "raw/database", "--sessions", "--sweeps",
                    "--camera", "--clock-offsets"):
         assert needle in text, needle
+
+
+def test_zip_members_are_spooled_once_while_read_and_within_the_budget(tmp_path: Path, monkeypatch):
+    from megaevent.io import sources
+
+    raws = {}
+    with zipfile.ZipFile(tmp_path / "data.zip", "w", zipfile.ZIP_DEFLATED) as z:
+        for k in range(2):
+            raws[k] = evk4_raw(tmp_path / f"event_{k}.raw", k, span_us=1_000_000)
+            z.write(tmp_path / f"event_{k}.raw", f"data/event_{k}.raw")
+    spool = tmp_path / "spool"
+    spool.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spool))
+    calls = []
+    real = sources._spool_member
+    monkeypatch.setattr(sources, "_spool_member", lambda a, m: calls.append(m) or real(a, m))
+    sources._ZIP_SPOOL.clear()
+    with sources.open_zip_member(tmp_path / "data.zip", "data/event_0.raw") as a:
+        with sources.open_zip_member(tmp_path / "data.zip", "data/event_1.raw") as b:  # a stays readable: it is in use
+            np.testing.assert_array_equal(b.read()["t"], raws[1])
+        np.testing.assert_array_equal(a.read()["t"], raws[0])
+        assert str(a.path) == str(tmp_path / "data.zip" / "data/event_0.raw")
+    with sources.open_zip_member(tmp_path / "data.zip", "data/event_1.raw") as b:  # the last one opened: not spooled again
+        assert b.time_range() == (int(raws[1][0]), int(raws[1][-1]))
+    assert calls == ["data/event_0.raw", "data/event_1.raw"] and list(spool.iterdir()) == []
+    with sources.open_zip_member(tmp_path / "data.zip", "data/event_0.raw"):  # by default only the last one is kept
+        pass
+    assert calls == ["data/event_0.raw", "data/event_1.raw", "data/event_0.raw"] and len(sources._ZIP_SPOOL.open) == 1
+    monkeypatch.setenv("MEGAEVENT_ZIP_SPOOL_GB", "1")  # room for both: each is spooled once
+    for m in ("data/event_1.raw", "data/event_0.raw", "data/event_1.raw"):
+        with sources.open_zip_member(tmp_path / "data.zip", m):
+            pass
+    assert calls == ["data/event_0.raw", "data/event_1.raw", "data/event_0.raw", "data/event_1.raw"]
+    with pytest.raises(megaevent.io.RecordingError, match=r"data\.zip: holds no data/event_9\.raw"):
+        sources.open_zip_member(tmp_path / "data.zip", "data/event_9.raw")
+    sources._ZIP_SPOOL.clear()

@@ -111,9 +111,11 @@ class EventRecording:
                  hot_pixel_filter: bool = False, hot_pixel_std: float = 3.0,
                  hot_pixels: Union[None, PathLike, np.ndarray, Sequence[Tuple[int, int]]] = None,
                  time_unit: Optional[str] = None, topic: Optional[str] = None, hdf5_layout: Optional[str] = None,
-                 name: Optional[str] = None, _check_array_order: bool = True) -> None:
+                 name: Optional[str] = None, _check_array_order: bool = True, _source: Optional[Any] = None) -> None:
         given = None if sensor_size is None else _sensor(sensor_size)
-        if isinstance(path, np.ndarray):
+        if _source is not None:  # a source opened elsewhere (a zip member's, see sources.open_zip_member)
+            self.source = _source
+        elif isinstance(path, np.ndarray):
             self.source: Source = ArraySource(path)
         else:
             self.source = open_source(Path(path), given, time_unit=time_unit, topic=topic, hdf5_layout=hdf5_layout)
