@@ -549,3 +549,11 @@ def test_zip_members_are_spooled_once_while_read_and_within_the_budget(tmp_path:
     with pytest.raises(megaevent.io.RecordingError, match=r"data\.zip: holds no data/event_9\.raw"):
         sources.open_zip_member(tmp_path / "data.zip", "data/event_9.raw")
     sources._ZIP_SPOOL.clear()
+
+
+def test_dataset_selections_on_a_single_recording_exit_2(tmp_path: Path, capsys):
+    path = tmp_path / "event_0.raw"
+    evk4_raw(path, 0, span_us=500_000)
+    assert main(["frames", str(path), str(tmp_path / "o"), "--camera", "right", "--clock", "utc", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--camera, --clock apply to a dataset folder" in err and not (tmp_path / "o").exists()

@@ -416,6 +416,11 @@ def _run(args: argparse.Namespace) -> int:
         else:
             if args.dataset:
                 raise _BadArgument("--dataset needs a folder")
+            given = [f for f, v in (("--sessions", args.sessions), ("--sweeps", args.sweeps), ("--camera", args.camera),
+                                    ("--clock", args.clock), ("--clock-offsets", args.clock_offsets)) if v is not None]
+            if given:
+                raise _BadArgument(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to a dataset folder; {src} is one "
+                                   "recording (its GPS clock is --clock-offset-s)")
             sets, pairs, size, rng = _single(args)
     except (_BadArgument, DatasetOptionError) as exc:
         return _error(str(exc), 2)
