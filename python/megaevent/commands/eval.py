@@ -96,19 +96,22 @@ def _dataset_pairs(args: argparse.Namespace, data: Path) -> List[Tuple[str, Any,
     opts = {"percentile": args.percentile, "stride": stride}
     frames = functools.partial(kind, **opts)
     if args.protocol == "paper":
-        ds = open_dataset(data, name, **kw)
-        pairs = ds.pairs()
-        if name in ("brisbane", "nsavp"):
+        if name in ("brisbane", "nsavp"):  # only the pairs' traverses/sequences are read (a bag is indexed as it opens)
             from ..datasets import brisbane, nsavp
 
             protocol = brisbane.PROTOCOL if name == "brisbane" else nsavp.PROTOCOL
-            have = set(ds.window_sets())
-            skipped = [f"{r}-vs-{q} (missing {', '.join(s for s in (r, q) if s not in have)})" for r, q in protocol
-                       if not {r, q} <= have]
+            present = open_dataset(data, name, **kw).present()
+            runs = [(r, q) for r, q in protocol if r in present and q in present]
+            skipped = [f"{r}-vs-{q} (missing {', '.join(s for s in (r, q) if s not in present)})" for r, q in protocol if (r, q) not in runs]
+            if not runs:
+                raise DatasetFileError(f"{data}: none of the paper's {name} pairs {', '.join(f'{r}-vs-{q}' for r, q in protocol)} has "
+                                       f"both recordings there (found: {', '.join(present) or 'none'})")
             if skipped:
                 print(f"megaevent eval: note: {data}: the paper pairs {'; '.join(skipped)} are not run: their recordings are not there",
                       file=sys.stderr)
-        return [(p.name, frames(p.reference), frames(p.query)) for p in pairs]
+            kw["traverses" if name == "brisbane" else "sequences"] = list(dict.fromkeys(s for pair in runs for s in pair))
+        ds = open_dataset(data, name, **kw)
+        return [(p.name, frames(p.reference), frames(p.query)) for p in ds.pairs()]
     if name in ("brisbane", "nsavp"):  # query sunset1 / R0_FA0 against the five others, every one needed
         if name == "brisbane":
             from ..datasets.brisbane import TRAVERSES
