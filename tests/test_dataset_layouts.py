@@ -152,6 +152,25 @@ def test_brisbane_parquet_reads_match_pyarrow_for_any_time_range(tmp_path: Path)
                 np.testing.assert_array_equal(rec.read(int(a), int(b))["t"], t[(t >= a) & (t < b)])
 
 
+def test_brisbane_parquet_windows_decode_each_row_group_once(tmp_path: Path):
+    from megaevent.io import open_recording
+
+    ev = write_parquet_release(tmp_path, "sunset1", 7)
+    path = next(tmp_path.glob("*.parquet"))
+    with open_recording(path, (W, H)) as rec:
+        decoded = []
+        real = rec.source._read_groups
+        rec.source._read_groups = lambda groups, columns: decoded.extend(groups) or real(groups, columns)
+        counts = np.concatenate([b.n_events for b in rec.iter_windows(50_000, "accumulate", batch_size=1)])
+    wins = expected_windows(ev["t"])
+    np.testing.assert_array_equal(counts, [((ev["t"] >= s) & (ev["t"] < e)).sum() for s, e in wins])
+    md = pq.ParquetFile(path).metadata
+    span = [(md.row_group(g).column(0).statistics.min, md.row_group(g).column(0).statistics.max) for g in range(md.num_row_groups)]
+    overlapping = [g for g, (lo, hi) in enumerate(span) if hi >= wins[0, 0] and lo < wins[-1, 1]]
+    assert len(wins) > 70 and len(overlapping) > 4
+    assert decoded == overlapping  # each row group the windows overlap decoded once, in order
+
+
 def test_brisbane_parquet_without_the_event_columns_is_named(tmp_path: Path, capsys):
     bag_id, _ = TRAVERSES["sunset1"]
     pq.write_table(pa.table({"ts": np.arange(5), "x": np.arange(5)}), tmp_path / f"{bag_id}_no_hot_pixels_nobursts_denoised.parquet")

@@ -584,8 +584,8 @@ class ParquetSource(Source):
     a pandas frame of tonic's DAVIS reading written by fastparquet, ``t`` in absolute µs), read
     with pyarrow row group by row group. The first and last timestamp of every row group (its
     statistics, else read once from the ``t`` column alone) index the file, so a read decodes
-    only the row groups that overlap ``[t0, t1)``: memory is bounded by the row groups, not
-    the file. Timestamps must be sorted (checked across row groups here, within them by the
+    only the row groups that overlap ``[t0, t1)``, and the last two decoded are kept for the
+    windows that follow: memory is bounded by the row groups, not the file. Timestamps must be sorted (checked across row groups here, within them by the
     recording)."""
 
     _COLUMNS = ("x", "y", "t", "p")
@@ -632,6 +632,21 @@ class ParquetSource(Source):
             raise UnsortedEventsError(path, f"row group {self._groups[g + 1]} starts at t={self._first[g + 1]} before row group "
                                             f"{self._groups[g]} ends (t={self._last[g]}); events must be sorted by t")
         self.sensor_size = None  # the columns say nothing of the sensor
+        self._decoded: Dict[int, Dict[str, np.ndarray]] = {}  # row group -> columns, the last two decoded
+
+    #: Row groups kept decoded: fastparquet writes up to 50 M rows a group, so windows read one
+    #: after another must not decode their group again each time; two cover a window across a boundary.
+    KEEP_GROUPS = 2
+
+    def _group(self, g: int) -> Dict[str, np.ndarray]:
+        cols = self._decoded.pop(g, None)
+        if cols is None:
+            cols = self._read_groups([self._groups[g]], self._COLUMNS)
+            cols["t"] = self._to_us(cols["t"])
+        self._decoded[g] = cols
+        while len(self._decoded) > self.KEEP_GROUPS:
+            self._decoded.pop(next(iter(self._decoded)))
+        return cols
 
     def _read_groups(self, groups: Sequence[int], columns: Sequence[str]) -> Dict[str, np.ndarray]:
         try:
@@ -658,14 +673,19 @@ class ParquetSource(Source):
         g1 = len(first) if t1 >= _END else int(np.searchsorted(first, t1, side="left"))
         if g0 >= g1:
             return np.zeros(0, EVENT_DTYPE)
-        cols = self._read_groups(self._groups[g0:g1], self._COLUMNS)
-        cols["t"] = self._to_us(cols["t"])
+        if g1 - g0 <= self.KEEP_GROUPS:
+            parts = [self._group(g) for g in range(g0, g1)]
+            cols = {k: np.concatenate([c[k] for c in parts]) if len(parts) > 1 else parts[0][k] for k in self._COLUMNS}
+        else:  # a long read: decoded once, not kept
+            cols = self._read_groups(self._groups[g0:g1], self._COLUMNS)
+            cols["t"] = self._to_us(cols["t"])
         t = cols["t"]
         i0 = 0 if t0 <= _START else int(np.searchsorted(t, t0, side="left"))
         i1 = len(t) if t1 >= _END else int(np.searchsorted(t, t1, side="left"))
         return _structured({k: v[i0:max(i0, i1)] for k, v in cols.items()})
 
     def close(self) -> None:
+        self._decoded.clear()
         getattr(self._file, "close", lambda: None)()  # ParquetFile.close arrived in pyarrow 12
 
 
