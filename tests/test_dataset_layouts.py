@@ -221,6 +221,15 @@ def test_brisbane_utc_clock_and_per_traverse_offsets_from_the_cli(tmp_path: Path
     assert "video_beginning_s" not in entry
 
 
+def test_brisbane_offsets_shift_the_video_clock_too(tmp_path: Path, capsys):
+    ev = write_parquet_release(tmp_path, "sunrise", 8)
+    out = tmp_path / "out"
+    assert main(["frames", str(tmp_path), str(out), "--clock-offsets", "sunrise=-0.75", "--no-progress"]) == 0, capsys.readouterr().err
+    check_export(out, "sunrise", ev, video_clock("sunrise", -0.75), LATS)
+    entry = json.loads((out / "manifest.json").read_text())["sets"]["sunrise"]
+    assert entry["clock"] == "video" and entry["clock_user_offset_s"] == -0.75
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--clock-offsets", "sunsett1=2"], "--clock-offsets: unknown Brisbane traverse(s) ['sunsett1']"),
     (["--clock-offsets", "sunset1:2"], "'sunset1:2' is not NAME=SECONDS"),
