@@ -128,7 +128,7 @@ class Track:
         """Latitude/longitude in degrees (WGS 84) to UTM, in ``zone`` or the zone of the track's median fix."""
         t, la, lo, v = cls._order(np.asarray(t_us), np.asarray(lat, np.float64), np.asarray(lon, np.float64),
                                   None if valid is None else np.asarray(valid, bool), source=source)
-        ok = np.isfinite(la) & np.isfinite(lo) & (np.abs(la) <= 84) & (np.abs(lo) <= 180)  # type: ignore[operator]
+        ok = _in_utm(la, lo)  # type: ignore[arg-type]
         if v is not None:
             ok &= v
         if zone is None:
@@ -213,20 +213,32 @@ class Track:
         return out
 
 
+def _in_utm(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """Where UTM is defined: latitudes 80 S to 84 N (the poles are UPS), longitudes -180 to 180."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(lat) & np.isfinite(lon) & (lat >= -80) & (lat <= 84) & (np.abs(lon) <= 180)
+
+
 def zone_of(lat: float, lon: float) -> UtmZone:
+    """The UTM zone of a position, with the Norway (32V) and Svalbard (31X, 33X, 35X, 37X)
+    exceptions. Positions outside UTM (south of 80 S, north of 84 N) are refused."""
     import utm
 
+    if not _in_utm(np.float64(lat), np.float64(lon)):
+        raise ValueError(f"latitude {lat}, longitude {lon} lies outside UTM (latitudes 80 S to 84 N, longitudes -180 to 180); "
+                         "polar positions need UPS, which megaevent does not support")
     number = utm.latlon_to_zone_number(lat, lon)
     return UtmZone(int(number), str(utm.latitude_to_zone_letter(lat)))
 
 
 def latlon_to_utm(lat: np.ndarray, lon: np.ndarray, zone: UtmZone) -> Tuple[np.ndarray, np.ndarray]:
-    """UTM easting/northing of every fix in one forced zone (NaN where lat/lon are not finite)."""
+    """UTM easting/northing of every fix in one forced zone (NaN where lat/lon are not finite or
+    lie outside UTM)."""
     import utm
 
     lat, lon = np.asarray(lat, np.float64), np.asarray(lon, np.float64)
     e, n = np.full(lat.shape, np.nan), np.full(lat.shape, np.nan)
-    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 84) & (np.abs(lon) <= 180)
+    ok = _in_utm(lat, lon)
     if ok.any():
         res = utm.from_latlon(lat[ok], lon[ok], force_zone_number=zone.number, force_zone_letter=zone.letter)
         e[ok], n[ok] = res[0], res[1]
@@ -433,7 +445,8 @@ def naive_time_us(text: str, fmt: str, utc_offset_s: float = 0.0) -> int:
 def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat", lon: Optional[str] = "lon",
                  easting: Optional[str] = None, northing: Optional[str] = None, zone: Optional[Union[UtmZone, Tuple[int, str]]] = None,
                  time_unit: str = "s", time_format: Optional[str] = None, utc_offset_s: float = 0.0,
-                 valid: Optional[str] = None, delimiter: Optional[str] = None, zero_is_missing: bool = True) -> Track:
+                 valid: Optional[str] = None, delimiter: Optional[str] = None, zero_is_missing: bool = True,
+                 skip_cut_last_row: bool = False) -> Track:
     """A track from a CSV file with a header row.
 
     ``time`` names the time column: numbers in ``time_unit`` (``s``, ``ms``, ``us``, ``ns``) or,
@@ -444,7 +457,9 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
     ``valid`` names an optional column whose non-zero rows are usable (rows with empty or
     non-numeric positions are unusable, and so, with ``zero_is_missing``, are latitude 0 and
     longitude 0 together: receivers without a fix write that). An empty or non-finite time is an
-    error naming the file and line (such a row cannot be placed in time). Column names are matched
+    error naming the file and line (such a row cannot be placed in time), except, with
+    ``skip_cut_last_row``, in the last row when it is cut short (fewer cells than the header, or a
+    time that does not read: a logger stopped mid-line), which is skipped with a warning. Column names are matched
     case-insensitively; a UTF-8 byte-order mark (Excel) is ignored."""
     path = Path(path)
     if not path.is_file():
@@ -467,6 +482,21 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
         return lower[name.lower()]
 
     kept = [k for k in range(1, len(rows)) if any(c.strip() for c in rows[k])]
+    if skip_cut_last_row and kept:
+        last = rows[kept[-1]]
+        cell = last[col(time)] if col(time) < len(last) else ""
+        try:
+            cut = len(last) < len(header) or not cell.strip()
+            if not cut:
+                _parse_times([cell], time_unit, time_format, utc_offset_s, str(path))
+        except ValueError:
+            cut = True
+        if cut:
+            import logging
+
+            logging.getLogger("megaevent.gps").warning("%s: the last row (line %d, %r) is cut short; skipped", path, row_lines[kept[-1]],
+                                                       ",".join(last))
+            kept = kept[:-1]
     body = [rows[k] for k in kept]
 
     def values(i: int) -> np.ndarray:

@@ -19,10 +19,15 @@ import numpy as np
 from ..gps import Clock, GpsCoverageError, TimeConvention, Track, UtmZone, window_times
 from ..io import EventRecording, FrameBatch
 from ..io.headers import SensorSize
+from ..io.intensity import IntensityVideo
 
 
 class DatasetFileError(FileNotFoundError):
     """A file the dataset layout needs is missing (or misnamed); the message says which and where."""
+
+
+class DatasetOptionError(ValueError):
+    """A selection (sets, sessions, camera, clock) that does not apply to the dataset, or names what it does not have."""
 
 
 def require(path: Path, dataset: str, what: str, *alternatives: Path) -> Path:
@@ -60,9 +65,24 @@ class RecordingRef:
     name: str
     sensor_size: Optional[SensorSize] = None
     options: Dict[str, Any] = field(default_factory=dict)
+    #: Where the intensity frames recorded beside the events are (Real2Sim): ``path`` (default:
+    #: the recording itself; ``None``: the layout has none) and the bag's image ``topic``.
+    intensity: Dict[str, Any] = field(default_factory=dict)
+    #: The file inside the zip archive ``path`` that holds the events (NYC-Event-VPR), or None.
+    member: Optional[str] = None
 
     def open(self, **overrides: Any) -> EventRecording:
+        if self.member is not None:
+            from ..io.sources import open_zip_member
+
+            return open_zip_member(self.path, self.member, self.sensor_size, name=self.name, **{**self.options, **overrides})
         return EventRecording(self.path, self.sensor_size, name=self.name, **{**self.options, **overrides})
+
+    def open_intensity(self) -> IntensityVideo:
+        path = self.intensity.get("path", self.path)
+        if path is None:
+            raise DatasetFileError(f"{self.name}: {self.intensity.get('missing') or f'{self.path} has no intensity frames beside it'}")
+        return IntensityVideo(path, self.intensity.get("topic"))
 
 
 @dataclass

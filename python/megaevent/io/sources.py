@@ -9,7 +9,7 @@ not converted). ``megaevent.io.EventRecording`` adds validation, hot-pixel filte
 Which formats are lazy (read window by window, memory bounded by the window, not the file):
 Prophesee RAW EVT 2.0 (indexed and decoded by the Rust core, :mod:`megaevent.io.evt2`),
 EVT 3.0 (eventcv's sparse byte/time index), HDF5 (binary search on the
-timestamps on disk) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
+timestamps on disk), Parquet (row group by row group) and ROS1 bags (message by message). eventcv reads AEDAT 4.0 and DAT files
 whole when they are opened; AEDAT 2.0 is decoded here, whole, with NumPy.
 """
 
@@ -31,7 +31,8 @@ import numpy as np
 
 from .._numbers import not_whole
 from ..events import EVENT_DTYPE
-from .errors import PASS_SENSOR_SIZE, PASS_TIME_UNIT, MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsupportedFormatError
+from .errors import (PASS_SENSOR_SIZE, PASS_TIME_UNIT, MissingCodecError, RecordingError, SensorSizeError, TruncatedFileError, UnsortedEventsError,
+                     UnsupportedFormatError)
 from .headers import SensorSize, read_aedat2_header, read_aedat4_header, read_dat_header, read_raw_header
 
 #: eventcv's ``(N, 4)`` uint64 rows ``x, y, t, p`` seen as records, without a copy.
@@ -146,6 +147,10 @@ class EventcvSource(Source):
         if i < len(t) and bool((t[i:] < t1).any()):  # unsorted: keep through the last early event, so the order check sees it
             i = int(np.flatnonzero(t < t1)[-1]) + 1
         return ev[:i]
+
+    def read_frames(self, t0: int, t1: int) -> List[Tuple[int, Any]]:
+        """eventcv's ``[(t_us, EventFrame), ...]`` of the intensity frames in ``[t0, t1)`` (AEDAT 4.0 carries them)."""
+        return list(self._reader.read_frames(t0_us=int(max(t0, 0)), t1_us=int(min(t1, _END))))
 
     def close(self) -> None:
         if self._cleanup is not None:
@@ -571,6 +576,120 @@ def h5py_group() -> type:
 
 
 # --------------------------------------------------------------------------------------------
+# Parquet
+
+
+class ParquetSource(Source):
+    """Columns ``t, x, y, p`` of a Parquet file (the Brisbane-Event-VPR release on HuggingFace:
+    a pandas frame of tonic's DAVIS reading written by fastparquet, ``t`` in absolute µs), read
+    with pyarrow row group by row group. The first and last timestamp of every row group (its
+    statistics, else read once from the ``t`` column alone) index the file, so a read decodes
+    only the row groups that overlap ``[t0, t1)``, and the last two decoded are kept for the
+    windows that follow: memory is bounded by the row groups, not the file. Timestamps must be sorted (checked across row groups here, within them by the
+    recording)."""
+
+    _COLUMNS = ("x", "y", "t", "p")
+
+    def __init__(self, path: Path, time_unit: Optional[str] = None) -> None:
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise RecordingError(path, "reading Parquet needs the pyarrow package: pip install 'megaevent[io]'") from None
+        self.path, self.format = path, "parquet"
+        try:
+            self._file = pq.ParquetFile(path)
+        except Exception as exc:  # pyarrow raises ArrowInvalid / OSError for a damaged file
+            raise TruncatedFileError(path, f"pyarrow cannot open it as Parquet ({exc}); the file is truncated or not Parquet") from None
+        names = list(self._file.schema_arrow.names)
+        missing = [c for c in self._COLUMNS if c not in names]
+        if missing:
+            raise UnsupportedFormatError(path, f"no column(s) {missing}; event Parquet files need columns t, x, y, p, and this one "
+                                               f"has {names}")
+        t_type = self._file.schema_arrow.field("t").type
+        if not (str(t_type).startswith(("int", "uint"))):
+            raise UnsupportedFormatError(path, f"column t is {t_type}; events need integer timestamps (µs)")
+        self.time_unit = time_unit or "us"
+        if self.time_unit not in _NS_PER_UNIT:
+            raise ValueError(f"time_unit must be one of {sorted(_NS_PER_UNIT)}, got {time_unit!r}")
+        md = self._file.metadata
+        self.n_events = int(md.num_rows)
+        self._groups = [g for g in range(md.num_row_groups) if md.row_group(g).num_rows > 0]
+        t_col = names.index("t")
+        firsts, lasts = [], []
+        for g in self._groups:
+            stats = md.row_group(g).column(t_col).statistics
+            if stats is not None and stats.has_min_max:
+                lo, hi = int(stats.min), int(stats.max)
+            else:  # no statistics written: one pass over the t column alone
+                t = self._read_groups([g], ["t"])["t"]
+                lo, hi = int(t.min()), int(t.max())
+            firsts.append(lo)
+            lasts.append(hi)
+        self._first = np.array(firsts, np.int64)
+        self._last = np.array(lasts, np.int64)
+        if len(self._first) > 1 and np.any(self._first[1:] < self._last[:-1]):
+            g = int(np.flatnonzero(self._first[1:] < self._last[:-1])[0])
+            raise UnsortedEventsError(path, f"row group {self._groups[g + 1]} starts at t={self._first[g + 1]} before row group "
+                                            f"{self._groups[g]} ends (t={self._last[g]}); events must be sorted by t")
+        self.sensor_size = None  # the columns say nothing of the sensor
+        self._decoded: Dict[int, Dict[str, np.ndarray]] = {}  # row group -> columns, the last two decoded
+
+    #: Row groups kept decoded: fastparquet writes up to 50 M rows a group, so windows read one
+    #: after another must not decode their group again each time; two cover a window across a boundary.
+    KEEP_GROUPS = 2
+
+    def _group(self, g: int) -> Dict[str, np.ndarray]:
+        cols = self._decoded.pop(g, None)
+        if cols is None:
+            cols = self._read_groups([self._groups[g]], self._COLUMNS)
+            cols["t"] = self._to_us(cols["t"])
+        self._decoded[g] = cols
+        while len(self._decoded) > self.KEEP_GROUPS:
+            self._decoded.pop(next(iter(self._decoded)))
+        return cols
+
+    def _read_groups(self, groups: Sequence[int], columns: Sequence[str]) -> Dict[str, np.ndarray]:
+        try:
+            table = self._file.read_row_groups(list(groups), columns=list(columns))
+        except Exception as exc:
+            raise TruncatedFileError(self.path, f"reading row groups {list(groups)} failed ({exc}); the file is damaged") from None
+        return {c: table.column(c).to_numpy() for c in columns}
+
+    def _to_us(self, t: np.ndarray) -> np.ndarray:
+        k = _NS_PER_UNIT[self.time_unit]
+        t = t.astype(np.int64, copy=False)
+        return t if k == 1_000 else (t // (1_000 // k) if k < 1_000 else t * (k // 1_000))
+
+    def time_range(self) -> Optional[Tuple[int, int]]:
+        if not self.n_events:
+            return None
+        return int(self._to_us(self._first[:1])[0]), int(self._to_us(self._last[-1:])[0])
+
+    def read(self, t0: int, t1: int) -> np.ndarray:
+        if t1 <= t0 or not self.n_events:
+            return np.zeros(0, EVENT_DTYPE)
+        first, last = self._to_us(self._first), self._to_us(self._last)
+        g0 = 0 if t0 <= _START else int(np.searchsorted(last, t0, side="left"))
+        g1 = len(first) if t1 >= _END else int(np.searchsorted(first, t1, side="left"))
+        if g0 >= g1:
+            return np.zeros(0, EVENT_DTYPE)
+        if g1 - g0 <= self.KEEP_GROUPS:
+            parts = [self._group(g) for g in range(g0, g1)]
+            cols = {k: np.concatenate([c[k] for c in parts]) if len(parts) > 1 else parts[0][k] for k in self._COLUMNS}
+        else:  # a long read: decoded once, not kept
+            cols = self._read_groups(self._groups[g0:g1], self._COLUMNS)
+            cols["t"] = self._to_us(cols["t"])
+        t = cols["t"]
+        i0 = 0 if t0 <= _START else int(np.searchsorted(t, t0, side="left"))
+        i1 = len(t) if t1 >= _END else int(np.searchsorted(t, t1, side="left"))
+        return _structured({k: v[i0:max(i0, i1)] for k, v in cols.items()})
+
+    def close(self) -> None:
+        self._decoded.clear()
+        getattr(self._file, "close", lambda: None)()  # ParquetFile.close arrived in pyarrow 12
+
+
+# --------------------------------------------------------------------------------------------
 # ROS1 bags
 
 #: ``dvs_msgs/Event`` as ROS1 serialises it: uint16 x, uint16 y, time ts (uint32 s, uint32 ns), bool polarity.
@@ -813,11 +932,12 @@ FORMATS: Tuple[Tuple[str, Tuple[str, ...], str, str], ...] = (
     ("HDF5: Prophesee, NSAVP, DSEC, plain", (".h5", ".hdf5", ".hdf"), "attributes, else given",
      "µs (NSAVP: ns); a units attribute, or the unit given, overrides"),
     ("ROS1 bag: dvs_msgs, event_camera_msgs", (".bag",), "messages", "µs"),
+    ("Parquet: columns t, x, y, p (Brisbane on HuggingFace)", (".parquet",), "given", "µs; the unit given overrides"),
     ("NumPy: x, y, t, p fields or arrays", (".npy", ".npz"), ".npz sensor_size or resolution, else given", "integer µs"),
     ("text: t x y p a line, or a header row", (".txt", ".csv"), "given", "must be given"),
 )
 #: Formats whose unit ``time_unit`` sets: the one text files need, the one HDF5 files override.
-TIME_UNIT_SUFFIXES = (".txt", ".csv", ".h5", ".hdf5", ".hdf")
+TIME_UNIT_SUFFIXES = (".txt", ".csv", ".h5", ".hdf5", ".hdf", ".parquet")
 
 
 def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_unit: Optional[str] = None,
@@ -829,7 +949,7 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
     if path.stat().st_size == 0:
         raise RecordingError(path, "the file is empty (0 bytes): no header and no events")
     if time_unit is not None and suffix not in TIME_UNIT_SUFFIXES:
-        raise RecordingError(path, f"time_unit applies to text and HDF5 files only; {suffix or 'this'} files give their times in µs")
+        raise RecordingError(path, f"time_unit applies to text and HDF5 files only (and Parquet); {suffix or 'this'} files give their times in µs")
     if time_unit is not None and time_unit not in _NS_PER_UNIT:
         raise ValueError(f"time_unit must be one of {sorted(_NS_PER_UNIT)}, got {time_unit!r}")
     if suffix == ".raw":
@@ -846,6 +966,8 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
         return Hdf5Source(path, time_unit=time_unit, layout=hdf5_layout)
     if suffix == ".bag":
         return BagSource(path, topic)
+    if suffix == ".parquet":
+        return ParquetSource(path, time_unit=time_unit)
     if suffix in (".npy", ".npz"):
         return open_numpy(path)
     if suffix in (".txt", ".csv"):
@@ -857,3 +979,168 @@ def open_source(path: Path, sensor_size: Optional[SensorSize] = None, *, time_un
         return EventcvSource(path, "text", None, time_unit=time_unit)
     known = sorted({e for _, exts, _, _ in FORMATS for e in exts})
     raise UnsupportedFormatError(path, f"unknown event file extension {suffix!r}; read are {', '.join(known)}")
+
+
+# --------------------------------------------------------------------------------------------
+# Recordings inside zip archives (NYC-Event-VPR ships its .raw files zipped)
+
+#: Free space left on the temporary file system after a spool (bytes), so a spool never fills it.
+SPOOL_RESERVE = 1 << 30
+
+
+class _Borrowed:
+    """A cached source lent to one :class:`EventRecording`: its ``close()`` returns it to the cache."""
+
+    def __init__(self, source: Source, release: Callable[[], None]) -> None:
+        self.__dict__.update(_source=source, _release=release, _closed=False)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._source, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self._source, name, value)
+
+    def close(self) -> None:
+        if not self._closed:
+            self.__dict__["_closed"] = True
+            self._release()
+
+
+class _ZipSpool:
+    """The sources of the zip members opened last, kept open so that the passes of an export (time
+    range, frames, events after the last window) spool a member once where they fit: at most
+    ``MEGAEVENT_ZIP_SPOOL_GB`` (default 0: the last member only) of spooled bytes are held, the
+    least recently used closed first, but never one a recording is reading. Each pass of an export
+    visits every recording in turn, so a budget smaller than the whole dataset spools each member
+    once per pass; consecutive reads of one member (evaluation batches) spool it once."""
+
+    def __init__(self) -> None:
+        self.open: "Dict[Tuple[Any, ...], Tuple[Source, int]]" = {}  # in order of use, the last used last
+        self.users: "Dict[Tuple[Any, ...], int]" = {}  # recordings reading each member now: never closed under them
+        self.leftovers: List[Path] = []  # spools that could not be removed while open (Windows)
+        atexit.register(self.clear)
+
+    @staticmethod
+    def budget() -> int:
+        text = os.environ.get("MEGAEVENT_ZIP_SPOOL_GB", "0")
+        try:
+            return max(0, int(float(text) * 2**30))
+        except ValueError:
+            raise ValueError(f"MEGAEVENT_ZIP_SPOOL_GB={text!r} is not a number of GiB") from None
+
+    def get(self, key: Tuple[Any, ...]) -> Optional[Source]:
+        hit = self.open.pop(key, None)
+        if hit is None:
+            return None
+        self.open[key] = hit
+        return hit[0]
+
+    def make_room(self, size: int) -> None:
+        """Closes the least recently used members until ``size`` more bytes fit the budget."""
+        budget = self.budget()
+        for key in list(self.open):
+            if sum(n for _, n in self.open.values()) + size <= budget:
+                break
+            if not self.users.get(key):
+                self.open.pop(key)[0].close()
+        for path in self.leftovers:
+            _unlink_quietly(path)
+        self.leftovers = []
+
+    def trim(self) -> None:
+        """Closes the least recently used members not in use while over the budget, the last one kept."""
+        budget = self.budget()
+        for key in list(self.open)[:-1]:
+            if sum(n for _, n in self.open.values()) <= budget:
+                break
+            if not self.users.get(key):
+                self.open.pop(key)[0].close()
+
+    def clear(self) -> None:
+        while self.open:
+            self.open.pop(next(iter(self.open)))[0].close()
+        for path in self.leftovers:
+            _unlink_quietly(path)
+        self.leftovers = []
+
+
+_ZIP_SPOOL = _ZipSpool()
+
+
+def _spool_member(archive: Path, member: str) -> Tuple[Source, int]:
+    shown = archive / member
+    try:
+        zf = zipfile.ZipFile(archive)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise TruncatedFileError(archive, f"not a readable zip archive ({exc})") from None
+    with zf:
+        try:
+            info = zf.getinfo(member)
+        except KeyError:
+            raise RecordingError(archive, f"holds no {member}") from None
+        _ZIP_SPOOL.make_room(info.file_size)
+        tmpdir = tempfile.gettempdir()
+        free = shutil.disk_usage(tmpdir).free
+        if info.file_size + SPOOL_RESERVE > free:
+            raise RecordingError(shown, f"reading it from the archive spools its {info.file_size / 2**30:.1f} GiB to {tmpdir}, which has "
+                                        f"{free / 2**30:.1f} GiB free; point TMPDIR at a larger disk, or extract the archive")
+        fd, name = tempfile.mkstemp(prefix="megaevent-zip-", suffix=Path(member).suffix)
+        tmp = Path(name)
+        remove = functools.partial(_unlink_quietly, tmp)
+        atexit.register(remove)
+        undo_sigterm = _remove_on_sigterm(tmp)
+        try:
+            try:
+                with os.fdopen(fd, "wb") as out, zf.open(info) as src:
+                    shutil.copyfileobj(src, out, 16 << 20)
+            except (OSError, zipfile.BadZipFile, EOFError) as exc:
+                raise TruncatedFileError(shown, f"cannot be read from the archive ({exc}); the archive is truncated or damaged") from None
+            try:
+                source = open_source(tmp)
+            except RecordingError as exc:
+                raise type(exc)(shown, str(exc).split(": ", 1)[-1]) from None
+        except BaseException:
+            remove()
+            atexit.unregister(remove)
+            raise
+        finally:
+            undo_sigterm()
+    source.path = shown  # messages name the archive's file, not the spool
+    try:
+        os.unlink(tmp)
+    except OSError:  # an open file cannot be removed here (Windows): the next spool or the exit removes it
+        _ZIP_SPOOL.leftovers.append(tmp)
+    else:
+        atexit.unregister(remove)
+    return source, int(info.file_size)
+
+
+def open_zip_member(archive: Path, member: str, sensor_size: Optional[SensorSize] = None, **options: Any) -> Any:
+    """An :class:`~megaevent.io.EventRecording` of one file inside a zip archive, without asking
+    anyone to extract it. The member is spooled, in 16 MiB pieces, to a temporary file (in
+    ``TMPDIR``; refused when it would leave less than :data:`SPOOL_RESERVE` bytes free there),
+    opened, and removed at once: the readers of ``.raw`` (eventcv, the Rust EVT 2.0 index) map or
+    index the file when they open it and never reopen the path, so no spool outlives the process,
+    however it ends. The members opened last stay open for the next calls, within
+    ``MEGAEVENT_ZIP_SPOOL_GB`` (see :class:`_ZipSpool`; by default the last one only, so the disk
+    holds one member at a time). Errors name ``archive/member``."""
+    from .recording import EventRecording
+
+    st = archive.stat()
+    key = (str(archive.resolve()), member, st.st_size, st.st_mtime_ns)
+    source = _ZIP_SPOOL.get(key)
+    if source is None:
+        source, size = _spool_member(archive, member)
+        _ZIP_SPOOL.open[key] = (source, size)
+    _ZIP_SPOOL.users[key] = _ZIP_SPOOL.users.get(key, 0) + 1
+
+    def release() -> None:
+        _ZIP_SPOOL.users[key] -= 1
+        _ZIP_SPOOL.trim()
+
+    lent = _Borrowed(source, release)
+    try:
+        return EventRecording(archive / member, sensor_size, _source=lent, **options)  # type: ignore[arg-type]
+    except BaseException:
+        lent.close()
+        raise

@@ -297,8 +297,10 @@ fn vertical(y: &Taps, plane: &[f32], s: usize, mean: f32, std: f32, out: &mut [f
         unsafe fn avx2(y: &Taps, plane: &[f32], s: usize, mean: f32, std: f32, out: &mut [f32]) {
             imp(y, plane, s, mean, std, out)
         }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
+        // The same additions and multiplications in wider registers (no fused multiply-add): the
+        // same bytes at every level, as tests/test_simd_levels.py checks.
+        if crate::cpu::level() >= crate::cpu::Level::Avx2 {
+            // SAFETY: the level never exceeds what the CPU has (cpu::level).
             return unsafe { avx2(y, plane, s, mean, std, out) };
         }
     }
