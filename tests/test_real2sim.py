@@ -89,14 +89,14 @@ VIDEO_AT = 0.0  # set per traverse by write_traverse: the ROS time (s) the views
 
 
 def write_traverse(root: Path, name: str, **kw) -> dict:
-    """One Brisbane traverse: its bag (events from 1 s before the video began, 6 s long) and an NMEA
-    file driving north at about 111 m a second, so 25 m is a quarter of a second of views."""
+    """One Brisbane traverse: its bag (events from 1 s before the video began, 4.5 s long) and an
+    NMEA file driving north at about 111 m a second, so 25 m is a quarter of a second of views."""
     global VIDEO_AT
     bag_id, nmea = TRAVERSES[name]
     VIDEO_AT = VIDEO_BEGINNING[name]
     t0_ns = int(round((VIDEO_BEGINNING[name] - 1.0) * 1e9))
-    frames = write_davis_bag(root / f"{bag_id}.bag", t0_ns, 6.0, seed=list(TRAVERSES).index(name), **kw)
-    write_nmea(root / nmea, START, -27.4698 + np.arange(7) * 1e-3, 152.95)
+    frames = write_davis_bag(root / f"{bag_id}.bag", t0_ns, 4.5, seed=list(TRAVERSES).index(name), **kw)
+    write_nmea(root / nmea, START, -27.4698 + np.arange(5) * 1e-3, 152.95)
     return frames
 
 

@@ -5,9 +5,10 @@
 //! The order is total: higher score first, equal scores to the lower row. Each row's score is
 //! computed the same way whatever the split of rows between threads (16 lanes, reduced in a
 //! fixed tree, no fused multiply-add), so results are the same bytes on every machine and thread
-//! count. Memory bandwidth bounds the search, so the baseline's 4-wide vectors lose nothing to
-//! wider ones chosen at run time.
+//! count, and at every SIMD level (the lanes sit in SSE or AVX registers, chosen by
+//! [`crate::cpu::level`]).
 
+use crate::cpu::{self, Level};
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 
@@ -29,6 +30,7 @@ pub fn top_k(database: &[f32], dim: usize, queries: &[f32], k: usize) -> Result<
         return Err(Error::invalid(format!("k must be in 1..={n} (the database's rows), got {k}")));
     }
     let nq = queries.len() / dim;
+    let wide = cpu::level() >= Level::Avx2;
     let parts: Vec<Vec<Best>> = database
         .par_chunks(ROWS_PER_TASK * dim)
         .enumerate()
@@ -41,7 +43,7 @@ pub fn top_k(database: &[f32], dim: usize, queries: &[f32], k: usize) -> Result<
                 let (b, rest) = rest.split_at(dim);
                 let (c, d) = rest.split_at(dim);
                 for (bq, query) in best.iter_mut().zip(queries.chunks_exact(dim)) {
-                    let s4 = dots([a, b, c, d], query);
+                    let s4 = dots([a, b, c, d], query, wide);
                     for (j, s) in s4.into_iter().enumerate() {
                         bq.offer(s, first + (4 * p + j) as i64);
                     }
@@ -50,7 +52,7 @@ pub fn top_k(database: &[f32], dim: usize, queries: &[f32], k: usize) -> Result<
             let done = rows.len() / dim - quads.remainder().len() / dim;
             for (j, row) in quads.remainder().chunks_exact(dim).enumerate() {
                 for (bq, query) in best.iter_mut().zip(queries.chunks_exact(dim)) {
-                    bq.offer(dots([row], query)[0], first + (done + j) as i64);
+                    bq.offer(dots([row], query, wide)[0], first + (done + j) as i64);
                 }
             }
             best
@@ -117,10 +119,15 @@ impl Best {
 /// pairwise: the same sum on every machine, however many rows are scored together. Two rows at a
 /// time share each load of the query.
 #[inline]
-fn dots<const R: usize>(rows: [&[f32]; R], q: &[f32]) -> [f32; R] {
+fn dots<const R: usize>(rows: [&[f32]; R], q: &[f32], wide: bool) -> [f32; R] {
     let n = q.len();
     let whole = n / LANES * LANES;
-    let mut lanes = lanes_of(rows.map(|r| &r[..whole]), &q[..whole]);
+    let (rows_whole, q_whole) = (rows.map(|r| &r[..whole]), &q[..whole]);
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `wide` is set only where cpu::level (never above the CPU's) has AVX2.
+    let mut lanes = if wide { unsafe { lanes_avx2(rows_whole, q_whole) } } else { lanes_of(rows_whole, q_whole) };
+    #[cfg(not(target_arch = "x86_64"))]
+    let mut lanes = { let _ = wide; lanes_of(rows_whole, q_whole) };
     let mut out = [0f32; R];
     for (acc, (row, o)) in lanes.iter_mut().zip(rows.iter().zip(out.iter_mut())) {
         for (l, (x, y)) in row[whole..n].iter().zip(&q[whole..n]).enumerate() {
@@ -170,6 +177,35 @@ fn lanes_of<const R: usize>(rows: [&[f32]; R], q: &[f32]) -> [[f32; LANES]; R] {
     lanes
 }
 
+/// [`lanes_of`] with each row's 16 lanes in two AVX registers: the same multiplications and
+/// additions lane for lane (no fused multiply-add), so the same bits, in half the instructions.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lanes_avx2<const R: usize>(rows: [&[f32]; R], q: &[f32]) -> [[f32; LANES]; R] {
+    use std::arch::x86_64::{__m256, _mm256_add_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm256_setzero_ps, _mm256_storeu_ps};
+    assert!(q.len() % LANES == 0 && rows.iter().all(|r| r.len() == q.len()));
+    let mut lanes = [[0f32; LANES]; R];
+    let mut acc: [[__m256; LANES / 8]; R] = [[_mm256_setzero_ps(); LANES / 8]; R];
+    let mut i = 0;
+    while i < q.len() {
+        for g in 0..LANES / 8 {
+            // SAFETY: every 8-float load lies inside its slice (each `q.len()` long, a multiple of 16).
+            let y = unsafe { _mm256_loadu_ps(q.as_ptr().add(i + 8 * g)) };
+            for r in 0..R {
+                acc[r][g] = _mm256_add_ps(acc[r][g], _mm256_mul_ps(unsafe { _mm256_loadu_ps(rows[r].as_ptr().add(i + 8 * g)) }, y));
+            }
+        }
+        i += LANES;
+    }
+    for r in 0..R {
+        for g in 0..LANES / 8 {
+            // SAFETY: lane block `g` of row `r`'s 16 lanes.
+            unsafe { _mm256_storeu_ps(lanes[r].as_mut_ptr().add(8 * g), acc[r][g]) };
+        }
+    }
+    lanes
+}
+
 #[cfg(not(target_arch = "x86_64"))]
 #[inline]
 fn lanes_of<const R: usize>(rows: [&[f32]; R], q: &[f32]) -> [[f32; LANES]; R] {
@@ -192,7 +228,7 @@ mod tests {
     use super::*;
 
     fn brute(db: &[f32], dim: usize, q: &[f32], k: usize) -> Vec<(f32, i64)> {
-        let mut all: Vec<(f32, i64)> = db.chunks_exact(dim).enumerate().map(|(i, r)| (dots([r], q)[0], i as i64)).collect();
+        let mut all: Vec<(f32, i64)> = db.chunks_exact(dim).enumerate().map(|(i, r)| (dots([r], q, false)[0], i as i64)).collect();
         all.sort_by(|a, b| order(*a, *b));
         all.truncate(k);
         all
@@ -226,7 +262,13 @@ mod tests {
         let [one, two] = lanes_of([&a, &b], &b);
         assert_eq!(one.map(f32::to_bits), scalar_lanes(&a, &b).map(f32::to_bits));
         assert_eq!(two.map(f32::to_bits), scalar_lanes(&b, &b).map(f32::to_bits));
-        assert_eq!(dots([&a, &b], &b), [dots([&a], &b)[0], dots([&b], &b)[0]]);
+        assert_eq!(dots([&a, &b], &b, false), [dots([&a], &b, false)[0], dots([&b], &b, false)[0]]);
+        #[cfg(target_arch = "x86_64")]
+        if cpu::detected() >= Level::Avx2 {
+            // SAFETY: the CPU has AVX2.
+            let [w1, w2] = unsafe { lanes_avx2([&a, &b], &b) };
+            assert_eq!((w1.map(f32::to_bits), w2.map(f32::to_bits)), (one.map(f32::to_bits), two.map(f32::to_bits)));
+        }
     }
 
     #[test]
