@@ -31,7 +31,7 @@
 //! from a level `C` away). The net displacement is `r`, so an edge's two sides move in opposite
 //! directions of intensity: a symmetric pattern gives as many ON as OFF events.
 
-use super::simd::{self, Tap, BLOCK};
+use super::simd::{self, Level};
 use super::{EventList, Saccade};
 use crate::rng::Rng;
 
@@ -81,7 +81,7 @@ pub(crate) trait Sink {
 }
 
 /// Collects events per step, then appends them to a list in step order (the kernel visits
-/// the image in blocks of a row, every step of a block before the next block).
+/// the image in bands of rows, every step of a band before the next band).
 pub(crate) struct ListSink<'a> {
     out: &'a mut EventList,
     times: Vec<i64>,
@@ -114,8 +114,15 @@ impl Sink for ListSink<'_> {
 /// Per-thread planes of a run.
 #[derive(Default)]
 pub(crate) struct Scratch {
-    /// Luma with a border of `pad` replicated pixels, then `BLOCK` floats of slack.
+    /// Luma with a border of `pad` replicated pixels.
     lp: Vec<f32>,
+    base: Vec<f32>,
+    m: Vec<i32>,
+    hi: Vec<f32>,
+    lo: Vec<f32>,
+    h0: Vec<f32>,
+    h1: Vec<f32>,
+    flags: Vec<u8>,
 }
 
 /// Fills the padded luma plane (`pad` pixels replicated on every side).
@@ -137,9 +144,8 @@ fn luma(lp: &mut Vec<f32>, rgb: &[u8], h: usize, w: usize, pad: usize) {
 }
 
 /// Runs the model on one image, reporting every firing to `sink`. Pixels evolve independently,
-/// so the image is processed in blocks of `BLOCK` pixels of a row, every step of a block before
-/// the next, its levels held in registers; `sink` sees each block's events in step order, and
-/// each step's events in row-major order.
+/// so the image is processed in bands of rows small enough for their levels to stay in L1,
+/// every step of a band before the next; `sink` sees each band's events in step order.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run(sc: &mut Scratch, rgb: &[u8], h: usize, w: usize, p: &Saccade, seed: u64, index: u64, sink: &mut impl Sink) {
     let level = simd::level();
@@ -147,45 +153,29 @@ pub(crate) fn run(sc: &mut Scratch, rgb: &[u8], h: usize, w: usize, p: &Saccade,
     let pw = w + 2 * pad;
     let (table, m_max) = level_table(p.c);
     luma(&mut sc.lp, rgb, h, w, pad);
-    // A block's lanes past the last column read on into the next row, and past the plane's
-    // end into this slack; those lanes never fire.
-    sc.lp.resize(sc.lp.len() + BLOCK, 0.0);
-    let lv = Levels { table: &table, m_max };
-    let (e_up, e_down) = (table[(m_max + 1) as usize], table[(m_max - 1) as usize]);
-    // |ox|, |oy| <= ceil(radius) < pad, so every offset is non-negative.
-    let taps: Vec<Tap> = path(p, seed, index)
-        .into_iter()
-        .map(|d| {
-            let pos = position(d);
-            let off = (pad as i64 + pos.oy) as usize * pw + (pad as i64 + pos.ox) as usize;
-            Tap { off, gx: 1.0 - pos.fx, fx: pos.fx, gy: 1.0 - pos.fy, fy: pos.fy }
-        })
-        .collect();
-    let mut s = [0f32; BLOCK];
+    sc.base.clear();
     for y in 0..h {
-        for x0 in (0..w).step_by(BLOCK) {
-            let rest = &sc.lp[(y + pad) * pw + pad + x0..][..(w - x0).min(BLOCK)];
-            let (mut base, mut m) = ([0f32; BLOCK], [0i32; BLOCK]);
-            let (mut hi, mut lo) = ([f32::INFINITY; BLOCK], [f32::NEG_INFINITY; BLOCK]);
-            for (j, &v) in rest.iter().enumerate() {
-                base[j] = v + EPS;
-                (hi[j], lo[j]) = (base[j] * e_up, base[j] * e_down);
-            }
-            let mut from = 0;
-            while let Some((dk, mut bits)) = simd::scan_block(level, &sc.lp, y * pw + x0, pw, &taps[from..], EPS, &hi, &lo, &mut s) {
-                let k = from + dk;
-                while bits != 0 {
-                    let j = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    let (on, n) = cross(s[j], base[j], &mut m[j], &lv);
-                    hi[j] = lv.e(m[j] + 1).map_or(f32::INFINITY, |e| base[j] * e);
-                    lo[j] = lv.e(m[j] - 1).map_or(f32::NEG_INFINITY, |e| base[j] * e);
-                    if n > 0 {
-                        sink.fire(k, x0 + j, y, on, n);
-                    }
-                }
-                from = k + 1;
-            }
+        sc.base.extend(sc.lp[(y + pad) * pw + pad..][..w].iter().map(|&v| v + EPS));
+    }
+    let (e_up, e_down) = (table[(m_max + 1) as usize], table[(m_max - 1) as usize]);
+    sc.hi.clear();
+    sc.hi.extend(sc.base.iter().map(|&b| b * e_up));
+    sc.lo.clear();
+    sc.lo.extend(sc.base.iter().map(|&b| b * e_down));
+    sc.m.clear();
+    sc.m.resize(h * w, 0);
+    for buf in [&mut sc.h0, &mut sc.h1] {
+        buf.resize(w, 0.0);
+    }
+    sc.flags.resize(w, 0);
+    let lv = Levels { table: &table, m_max };
+    let positions: Vec<Position> = path(p, seed, index).into_iter().map(position).collect();
+    // About 24 KiB of `hi` and `lo` per band.
+    let band = (3072 / w).clamp(4, 64);
+    for y0 in (0..h).step_by(band) {
+        let rows = y0..(y0 + band).min(h);
+        for (k, &pos) in positions.iter().enumerate() {
+            step(sc, level, &lv, pos, rows.clone(), w, pad, k, sink);
         }
     }
 }
@@ -200,6 +190,63 @@ impl Levels<'_> {
     #[inline]
     fn e(&self, j: i32) -> Option<f32> {
         self.table.get((j + self.m_max) as usize).copied()
+    }
+}
+
+/// One step on a band of rows: sample each row at `pos` and fire the pixels that reach a level.
+#[allow(clippy::too_many_arguments)]
+fn step(
+    sc: &mut Scratch,
+    level: Level,
+    lv: &Levels,
+    pos: Position,
+    rows: std::ops::Range<usize>,
+    w: usize,
+    pad: usize,
+    k: usize,
+    sink: &mut impl Sink,
+) {
+    let pw = w + 2 * pad;
+    let (gx, gy) = (1.0 - pos.fx, 1.0 - pos.fy);
+    // Padded luma row `r` from column `x + ox`: the `a` (and, one further, `b`) samples.
+    let row0 = (pad as i64 + pos.oy) as usize;
+    let start = |r: usize| r * pw + (pad as i64 + pos.ox) as usize;
+    let at = start(row0 + rows.start);
+    simd::lerp_row(level, &sc.lp[at..at + w], &sc.lp[at + 1..at + 1 + w], gx, pos.fx, &mut sc.h0);
+    for y in rows {
+        let at = start(row0 + y + 1);
+        let r = y * w..(y + 1) * w;
+        let (c, d) = (&sc.lp[at..at + w], &sc.lp[at + 1..at + 1 + w]);
+        let any = simd::sample_row(
+            level,
+            c,
+            d,
+            gx,
+            pos.fx,
+            &sc.h0,
+            &mut sc.h1,
+            gy,
+            pos.fy,
+            EPS,
+            &sc.hi[r.clone()],
+            &sc.lo[r.clone()],
+            &mut sc.flags,
+        );
+        if any {
+            let (base, m, hi, lo) = (&sc.base[r.clone()], &mut sc.m[r.clone()], &mut sc.hi[r.clone()], &mut sc.lo[r]);
+            let (h0, h1) = (&sc.h0, &sc.h1);
+            simd::for_each_set(&sc.flags, |x| {
+                // The same float32 operations as `sample_row`, so the same sample.
+                let s = (gy * h0[x] + pos.fy * h1[x]) + EPS;
+                let (on, n) = cross(s, base[x], &mut m[x], lv);
+                hi[x] = lv.e(m[x] + 1).map_or(f32::INFINITY, |e| base[x] * e);
+                lo[x] = lv.e(m[x] - 1).map_or(f32::NEG_INFINITY, |e| base[x] * e);
+                if n > 0 {
+                    sink.fire(k, x, y, on, n);
+                }
+            });
+        }
+        std::mem::swap(&mut sc.h0, &mut sc.h1);
     }
 }
 

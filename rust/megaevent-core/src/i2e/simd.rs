@@ -2,9 +2,8 @@
 //!
 //! Every kernel is plain element-wise code (float32 in IEEE order; Rust never fuses a multiply
 //! and an add on its own), so every instruction set gives the same bits. Levels: the x86_64
-//! baseline (SSE2) and AVX2, taken at [`crate::cpu`]'s level (AVX-512 runs the AVX2 variants,
-//! except the saccade's [`scan_block`]; AVX-512 ones measured 10-30 % faster here and are not
-//! written yet).
+//! baseline (SSE2) and AVX2, taken at [`crate::cpu`]'s level (AVX-512 runs the AVX2 variants;
+//! AVX-512 ones measured 10-30 % faster here and are not written yet).
 
 use crate::cpu::detected;
 pub use crate::cpu::{level, Level};
@@ -334,148 +333,35 @@ multiversion! {
     }
 }
 
-/// Pixels of one saccade block: a row segment whose levels stay in registers over all steps.
-pub const BLOCK: usize = 16;
-
-/// One saccade step in the padded luma plane: `off` from a block's index `at` (its rest pixel
-/// `(x, y)` at `y * pw + x`) to its `a` sample, and the bilinear weights.
-#[derive(Clone, Copy, Debug)]
-pub struct Tap {
-    pub off: usize,
-    pub gx: f32,
-    pub fx: f32,
-    pub gy: f32,
-    pub fy: f32,
+multiversion! {
+    /// `out = ga * a + fb * b`: one axis of bilinear sampling.
+    pub fn lerp_row(a: &[f32], b: &[f32], ga: f32, fb: f32, out: &mut [f32]) {
+        let n = out.len();
+        let (a, b) = (&a[..n], &b[..n]);
+        for i in 0..n {
+            out[i] = ga * a[i] + fb * b[i];
+        }
+    }
 }
 
-/// Saccade steps `taps` of the block at `lp[at..]`: each lane's sample
-/// `(gy * (gx a + fx b) + fy * (gx c + fx d)) + eps`, compared with its `hi` and `lo`. Returns
-/// the first step (index into `taps`) at which some lane reaches either, with those lanes' bits
-/// and the block's samples in `s`; `None` when no step does. Every lane reads `BLOCK` floats
-/// from `at + off`, `+ 1`, `+ pw` and `+ pw + 1`; lanes past the image give them `hi = inf` and
-/// `lo = -inf`, so they never fire.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub fn scan_block(
-    level: Level,
-    lp: &[f32],
-    at: usize,
-    pw: usize,
-    taps: &[Tap],
-    eps: f32,
-    hi: &[f32; BLOCK],
-    lo: &[f32; BLOCK],
-    s: &mut [f32; BLOCK],
-) -> Option<(usize, u32)> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let level = level.min(detected());
-        // SAFETY: the level's features were detected on this CPU; the kernels check bounds.
-        if level >= Level::Avx512 {
-            return unsafe { scan_block_avx512(lp, at, pw, taps, eps, hi, lo, s) };
+multiversion! {
+    /// Saccade step on one row: `h1 = gx * c + fx * d` (the next luma row's horizontal pass),
+    /// then flags the pixels whose sample `(gy * h0 + fy * h1) + eps` reaches `hi` or `lo`;
+    /// returns whether any did. (The sample is recomputed, bit for bit, where flagged.)
+    pub fn sample_row(c: &[f32], d: &[f32], gx: f32, fx: f32, h0: &[f32], h1: &mut [f32], gy: f32, fy: f32, eps: f32, hi: &[f32], lo: &[f32], flags: &mut [u8]) -> bool {
+        let n = flags.len();
+        let (c, d, h0, h1, hi, lo) = (&c[..n], &d[..n], &h0[..n], &mut h1[..n], &hi[..n], &lo[..n]);
+        let mut any = 0u8;
+        for i in 0..n {
+            let h = gx * c[i] + fx * d[i];
+            h1[i] = h;
+            let v = (gy * h0[i] + fy * h) + eps;
+            let f = ((v >= hi[i]) | (v <= lo[i])) as u8;
+            flags[i] = f;
+            any |= f;
         }
-        if level >= Level::Avx2 {
-            return unsafe { scan_block_avx2(lp, at, pw, taps, eps, hi, lo, s) };
-        }
+        any != 0
     }
-    let _ = level;
-    for (k, t) in taps.iter().enumerate() {
-        let i = at + t.off;
-        let (a, b) = (&lp[i..i + BLOCK], &lp[i + 1..i + 1 + BLOCK]);
-        let (c, d) = (&lp[i + pw..i + pw + BLOCK], &lp[i + pw + 1..i + pw + 1 + BLOCK]);
-        let mut v = [0f32; BLOCK];
-        let mut m = 0u32;
-        for j in 0..BLOCK {
-            let (h0, h1) = (t.gx * a[j] + t.fx * b[j], t.gx * c[j] + t.fx * d[j]);
-            v[j] = (t.gy * h0 + t.fy * h1) + eps;
-            m |= (((v[j] >= hi[j]) | (v[j] <= lo[j])) as u32) << j;
-        }
-        if m != 0 {
-            *s = v;
-            return Some((k, m));
-        }
-    }
-    None
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn scan_block_avx2(
-    lp: &[f32],
-    at: usize,
-    pw: usize,
-    taps: &[Tap],
-    eps: f32,
-    hi: &[f32; BLOCK],
-    lo: &[f32; BLOCK],
-    s: &mut [f32; BLOCK],
-) -> Option<(usize, u32)> {
-    use std::arch::x86_64::*;
-    let (hi0, hi1) = (_mm256_loadu_ps(hi.as_ptr()), _mm256_loadu_ps(hi.as_ptr().add(8)));
-    let (lo0, lo1) = (_mm256_loadu_ps(lo.as_ptr()), _mm256_loadu_ps(lo.as_ptr().add(8)));
-    let e = _mm256_set1_ps(eps);
-    for (k, t) in taps.iter().enumerate() {
-        let i = at + t.off;
-        assert!(i + pw + 1 + BLOCK <= lp.len(), "scan_block: block outside the plane");
-        let p = lp.as_ptr().add(i);
-        let (gx, fx, gy, fy) = (_mm256_set1_ps(t.gx), _mm256_set1_ps(t.fx), _mm256_set1_ps(t.gy), _mm256_set1_ps(t.fy));
-        // Macros, not closures: closures would not inherit this function's target features.
-        macro_rules! half {
-            ($o:expr, $hi:expr, $lo:expr) => {{
-                let h0 = _mm256_add_ps(_mm256_mul_ps(gx, _mm256_loadu_ps(p.add($o))), _mm256_mul_ps(fx, _mm256_loadu_ps(p.add($o + 1))));
-                let h1 = _mm256_add_ps(
-                    _mm256_mul_ps(gx, _mm256_loadu_ps(p.add(pw + $o))),
-                    _mm256_mul_ps(fx, _mm256_loadu_ps(p.add(pw + $o + 1))),
-                );
-                let v = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(gy, h0), _mm256_mul_ps(fy, h1)), e);
-                let f = _mm256_or_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(v, $hi), _mm256_cmp_ps::<_CMP_LE_OQ>(v, $lo));
-                (v, _mm256_movemask_ps(f) as u32)
-            }};
-        }
-        let (v0, m0) = half!(0, hi0, lo0);
-        let (v1, m1) = half!(8, hi1, lo1);
-        let m = m0 | (m1 << 8);
-        if m != 0 {
-            _mm256_storeu_ps(s.as_mut_ptr(), v0);
-            _mm256_storeu_ps(s.as_mut_ptr().add(8), v1);
-            return Some((k, m));
-        }
-    }
-    None
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn scan_block_avx512(
-    lp: &[f32],
-    at: usize,
-    pw: usize,
-    taps: &[Tap],
-    eps: f32,
-    hi: &[f32; BLOCK],
-    lo: &[f32; BLOCK],
-    s: &mut [f32; BLOCK],
-) -> Option<(usize, u32)> {
-    use std::arch::x86_64::*;
-    let (hi, lo) = (_mm512_loadu_ps(hi.as_ptr()), _mm512_loadu_ps(lo.as_ptr()));
-    let e = _mm512_set1_ps(eps);
-    for (k, t) in taps.iter().enumerate() {
-        let i = at + t.off;
-        assert!(i + pw + 1 + BLOCK <= lp.len(), "scan_block: block outside the plane");
-        let p = lp.as_ptr().add(i);
-        let (gx, fx, gy, fy) = (_mm512_set1_ps(t.gx), _mm512_set1_ps(t.fx), _mm512_set1_ps(t.gy), _mm512_set1_ps(t.fy));
-        let h0 = _mm512_add_ps(_mm512_mul_ps(gx, _mm512_loadu_ps(p)), _mm512_mul_ps(fx, _mm512_loadu_ps(p.add(1))));
-        let h1 = _mm512_add_ps(_mm512_mul_ps(gx, _mm512_loadu_ps(p.add(pw))), _mm512_mul_ps(fx, _mm512_loadu_ps(p.add(pw + 1))));
-        let v = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(gy, h0), _mm512_mul_ps(fy, h1)), e);
-        let m = (_mm512_cmp_ps_mask::<_CMP_GE_OQ>(v, hi) | _mm512_cmp_ps_mask::<_CMP_LE_OQ>(v, lo)) as u32;
-        if m != 0 {
-            _mm512_storeu_ps(s.as_mut_ptr(), v);
-            return Some((k, m));
-        }
-    }
-    None
 }
 
 /// Calls `f(i)` for every non-zero byte of `flags`, in order: a bit mask per 64 bytes (byte
@@ -561,30 +447,11 @@ mod tests {
             let (rows_a, rows_b) = ([&a[..]; 8], [&b[..]; 8]);
             code_row(level, &rows_a, &rows_b, 0.1, -0.1, &mut code);
             assert!(code.iter().zip(&on).zip(&off).all(|((&c, &n), &f)| c == 8 * (16 * n + f)));
-            // Luma-like plane 11 wide; thresholds near the samples, so some steps fire and some not.
-            let lp: Vec<f32> = a.iter().zip(&b).map(|(x, y)| 255.0 * x + 0.37 * y).collect();
-            let taps: Vec<Tap> = (0..9)
-                .map(|k| {
-                    let fx = 0.11 * k as f32;
-                    Tap { off: k % 3 + 11 * (k % 2), gx: 1.0 - fx, fx, gy: 0.6 + 0.03 * k as f32, fy: 0.4 - 0.03 * k as f32 }
-                })
-                .collect();
-            let (mut hi, mut lo) = ([0f32; BLOCK], [0f32; BLOCK]);
-            for j in 0..BLOCK {
-                (hi[j], lo[j]) = (lp[20 + j] * (1.02 + 0.01 * j as f32), lp[20 + j] * 0.93);
-            }
-            let mut bits = Vec::new();
-            for at in [0, 13, 60, 120] {
-                let mut from = 0;
-                let mut s = [0f32; BLOCK];
-                while let Some((k, m)) = scan_block(level, &lp, at, 11, &taps[from..], 5.0, &hi, &lo, &mut s) {
-                    bits.push(((from + k) as u32, m));
-                    bits.extend(s.iter().map(|v| (v.to_bits(), 0)));
-                    from += k + 1;
-                }
-            }
-            assert!(!bits.is_empty(), "no step fired, so the samples were never compared");
-            let flags = bits.len();
+            let (mut lerp, mut h1, mut flags) = (vec![0f32; n], vec![0f32; n], vec![0u8; n]);
+            lerp_row(level, &a, &b, 0.3, 0.7, &mut lerp);
+            sample_row(level, &b, &a, 0.4, 0.6, &a, &mut h1, 0.3, 0.7, 5.0, &b, &a, &mut flags);
+            lerp.extend(h1);
+            let bits: Vec<u32> = lerp.iter().map(|v| v.to_bits()).collect();
             let (a8, b8): (Vec<u8>, Vec<u8>) =
                 (a.iter().map(|v| (v * 255.0) as u8).collect(), b.iter().map(|v| (v * 255.0) as u8).collect());
             let (mut on8, mut off8, mut code8, mut mask8) = (vec![0u8; n], vec![0u8; n], vec![0u8; n], vec![0u8; n]);
