@@ -250,20 +250,22 @@ fn step(
     }
 }
 
-/// Levels crossed by sample `s` from level `m`: `(is_on, n)`, with `m` moved by `n`.
+/// Levels crossed by sample `s` from level `m`: `(is_on, n)`, with `m` moved by `n`. Plain
+/// closures, not `&dyn Fn`: this runs once per firing pixel and the indirect calls showed in
+/// the profile.
 #[inline]
 fn cross(s: f32, base: f32, m: &mut i32, lv: &Levels) -> (bool, u32) {
     let reaches_up = |j: i32| lv.e(*m + j).is_some_and(|e| s >= base * e);
     let reaches_down = |j: i32| lv.e(*m - j).is_some_and(|e| s <= base * e);
-    let (on, reaches): (bool, &dyn Fn(i32) -> bool) = if reaches_up(1) {
-        (true, &reaches_up)
+    let on = if reaches_up(1) {
+        true
     } else if reaches_down(1) {
-        (false, &reaches_down)
+        false
     } else {
         return (true, 0);
     };
     let mut n = 1;
-    while reaches(n + 1) {
+    while if on { reaches_up(n + 1) } else { reaches_down(n + 1) } {
         n += 1;
     }
     *m += if on { n } else { -n };
