@@ -24,6 +24,10 @@ impl WindowSpec {
     }
 }
 
+/// Most windows one call of [`windows`] lists (1 GiB of them): 9 hours at a 1 ms stride, 19 days
+/// at 50 ms. More is a corrupt timestamp far more often than a real request.
+pub const MAX_WINDOWS: usize = 1 << 25;
+
 /// One window: event index range `[begin, end)` and time range `[t_start, t_end)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Window {
@@ -112,10 +116,13 @@ pub fn windows(t: &Column, spec: WindowSpec) -> Result<Vec<Window>> {
     } else {
         0
     };
+    // A fixed bound rather than the allocator's verdict: with overcommit a list of many GB is
+    // granted and then filled, so a corrupt timestamp would take the machine's memory.
     let mut out = Vec::new();
-    if usize::try_from(count).map_or(true, |n| out.try_reserve_exact(n).is_err()) {
+    if usize::try_from(count).map_or(true, |n| n > MAX_WINDOWS || out.try_reserve_exact(n).is_err()) {
         return Err(Error::invalid(format!(
-            "{count} windows of {duration} µs every {stride} µs over [{start}, {stop}) do not fit in memory (is a timestamp corrupt?)"
+            "{count} windows of {duration} µs every {stride} µs over [{start}, {stop}) do not fit in memory: one call lists at most \
+             {MAX_WINDOWS} (is a timestamp corrupt? a longer stride or a start/stop range gives fewer)"
         )));
     }
     let mut begin = 0;
@@ -218,5 +225,17 @@ mod tests {
         let bytes = col(&[i64::MIN, i64::MAX]);
         let t = Column::dense(&bytes, Dtype::I64).unwrap();
         assert!(windows(&t, WindowSpec { keep_partial: true, ..WindowSpec::new(1) }).is_err());
+    }
+
+    #[test]
+    fn fuzz_windows_past_the_bound_are_refused_before_any_allocation() {
+        // cargo fuzz (target `frames`) found a stream whose windows the allocator grants under
+        // overcommit: 2^26 windows (2 GiB) used to be listed, and more up to the machine's memory.
+        let bytes = col(&[0, 2 << 26]);
+        let t = Column::dense(&bytes, Dtype::I64).unwrap();
+        let err = windows(&t, WindowSpec::new(2)).unwrap_err();
+        assert!(err.to_string().contains(&format!("at most {MAX_WINDOWS}")), "{err}");
+        // The bound is on the count: the same span in longer windows is listed.
+        assert_eq!(windows(&t, WindowSpec::new(1 << 20)).unwrap().len(), 128);
     }
 }
