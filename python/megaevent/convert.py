@@ -20,6 +20,9 @@ Guarantees:
   skipped, and the run's summary (and the CLI's exit status) says that some failed;
 * image ``rel`` draws its I2E randomness from ``(seed, blake2b-64(rel))``, so the same image gives
   the same events whatever the sharding, resumption or worker count;
+* one run at a time per destination and shard: a run holds an exclusive lock
+  (``.megaevent-convert-K-of-N.lock`` in ``dst``, removed at the end) while it runs, and a second
+  run of the same shard fails at once with the holder's pid (different shards still run side by side);
 * a destination keeps the settings it was converted with (``.megaevent-convert.json``); resuming
   with different settings is refused rather than mixing two conversions;
 * an interrupted overwrite stays recorded there (and the outputs it replaced are tagged in the
@@ -45,13 +48,14 @@ import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from . import _core
+from . import _core, _lock
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -736,6 +740,58 @@ def convert(
     sources = find_images(src_p, exclude=dst_p, problems=problems, notes=notes)
     if not sources and not problems:
         raise ConvertError(f"{src_p}: no JPEG or PNG images in it or below it (hidden files skipped)")
+    with _run_lock(dst_p, k, n):
+        return _convert_locked(src_p, dst_p, dst_real, settings, options, k, n, manifest_p, sources, problems, notes, start,
+                               workers=workers, overwrite=overwrite, progress=progress, chunk_size=chunk_size, runner=runner)
+
+
+def lock_path(dst: Path, k: int = 0, n: int = 1) -> Path:
+    """The lock file a run of shard ``k`` of ``n`` holds in ``dst`` while it runs."""
+    return dst / f".megaevent-convert-{k}-of-{n}.lock"
+
+
+@contextmanager
+def _run_lock(dst: Path, k: int, n: int) -> Iterator[None]:
+    """Holds this shard's lock on ``dst`` (creating the folder) or refuses the run: two runs of
+    one shard would sweep each other's temporaries and interleave one manifest."""
+    path = lock_path(dst, k, n)
+    held = _lock.exclusive(path)
+    try:
+        dst.mkdir(parents=True, exist_ok=True)
+        held.__enter__()
+    except _lock.Busy as e:
+        shard = "" if n == 1 else f" (shard {k}/{n})"
+        raise ConvertError(f"{dst}: another megaevent convert{shard} is running into this destination (pid {e.holder}, lock {path.name}); "
+                           "wait for it to finish, or use another destination") from None
+    except OSError as e:
+        raise ConvertError(f"{path}: cannot create the lock file: {_os_reason(e)}") from e
+    try:
+        yield
+    finally:
+        held.__exit__(None, None, None)
+
+
+def _convert_locked(
+    src_p: Path,
+    dst_p: Path,
+    dst_real: Path,
+    settings: Settings,
+    options: Dict[str, Any],
+    k: int,
+    n: int,
+    manifest_p: Path,
+    sources: List[str],
+    problems: List[Tuple[str, str]],
+    notes: List[str],
+    start: float,
+    *,
+    workers: int,
+    overwrite: bool,
+    progress: Optional[bool],
+    chunk_size: int,
+    runner: Optional[RunnerFactory],
+) -> Summary:
+    """The run of :func:`convert` once it holds the destination's lock for its shard."""
     ow_id = _check_settings(dst_p, settings, overwrite)
     options["overwrite"] = ow_id is not None  # an overwrite (begun now or earlier) replaces outputs
 

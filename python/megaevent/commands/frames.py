@@ -21,11 +21,14 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from .. import _lock
 from ._args import positive_float, positive_int
 
 NAME = "frames"
 HELP = "export 50 ms event frames (PNG or .npz) with positions from a recording or a dataset folder"
 CSV_NAME, PART_NAME, MANIFEST_NAME = "frames.csv", "frames.csv.part", "manifest.json"
+# Held (flock) by the run writing into OUT, removed when it ends: one run per OUT at a time.
+LOCK_NAME = ".megaevent-frames.lock"
 FRAME_EXTS = ("png", "npz")
 #: What each channel of a multi-channel representation holds, left to right in its PNG preview.
 CHANNELS = {"histogram": "ON | OFF counts, 0 black, the --percentile of the non-zero counts white",
@@ -68,7 +71,9 @@ def _epilog() -> str:
              "an export (manifest.json, or a set folder with frames.csv or an interrupted run's frames.csv.part) is "
              "refused unless --overwrite is given; --overwrite first deletes that export (the frame files its "
              "frames.csv/frames.csv.part list, those CSVs and the manifest) and never touches other files in OUT. A run "
-             "that fails before writing a frame leaves nothing behind."),
+             "that fails before writing a frame leaves nothing behind. One run writes into an OUT at a time: it holds "
+             "a lock (OUT/.megaevent-frames.lock, removed at the end) and a second run into the same OUT fails at once "
+             "with exit status 2, naming the first one's pid."),
         para("Windows are [t_start, t_end), from the first event; a trailing window that would run past the last event "
              "is dropped unless --keep-partial, and manifest.json counts the events after the last window of each set "
              "(events_after_last_window)."),
@@ -362,11 +367,8 @@ def dataset_selection(args: argparse.Namespace, name: str) -> Dict[str, object]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from .. import frames as _frames
     from ..datasets.base import DatasetOptionError
-    from ..png import encode_png, write_atomic
 
     src = Path(args.input)
     if not src.exists():
@@ -444,6 +446,40 @@ def _run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return _out_error(out, exc)
+    held = _lock.exclusive(out / LOCK_NAME)
+    try:
+        held.__enter__()
+    except _lock.Busy as exc:
+        _undo(made)
+        return _error(f"{out}: another megaevent frames run is writing into it (pid {exc.holder}); wait for it to finish, "
+                      "or choose another OUT", 2)
+    except OSError as exc:
+        _undo(made)
+        return _out_error(out, exc)
+    try:
+        return _export(args, src, out, sets, pairs, size, chosen_sets, counts, total, made)
+    finally:
+        held.__exit__(None, None, None)
+        if made and made[0] == out:  # a run that wrote nothing leaves no OUT behind (the lock file kept it)
+            _undo(made[:1])
+
+
+def _export(args, src, out, sets, pairs, size, chosen_sets, counts, total, made) -> int:  # type: ignore[no-untyped-def]
+    """Writes the export into ``out`` while this run holds its lock."""
+    from tqdm import tqdm
+
+    from ..png import encode_png, write_atomic
+
+    if not args.overwrite:
+        # Checked again under the lock: a run that held it may have finished an export since.
+        try:
+            manifest_path, _, old_sets = _previous_export(out)
+        except OSError as exc:
+            return _out_error(out, exc)
+        if manifest_path is not None or old_sets:
+            _undo(made[1:] if made and made[0] == out else made)
+            return _error(f"{out}: already holds a frames export (written by a run that finished meanwhile); pass --overwrite "
+                          "to replace it, or choose another OUT", 2)
     if args.overwrite:
         try:
             _remove_previous_export(out)
