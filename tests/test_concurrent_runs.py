@@ -22,11 +22,17 @@ def _cli(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "megaevent", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_for(path: Path, proc: subprocess.Popen) -> None:
+def _wait_for_lock(path: Path, proc: subprocess.Popen) -> None:
+    """Until ``proc`` holds the lock: its pid is written there only once the flock is taken."""
     deadline = time.monotonic() + 60
-    while not path.exists():
+    while True:
+        try:
+            if path.read_text().startswith(f"{proc.pid} "):
+                return
+        except FileNotFoundError:
+            pass
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, f"{path} never appeared"
+        assert time.monotonic() < deadline, f"{path} never held by {proc.pid}"
         time.sleep(0.005)
 
 
@@ -62,7 +68,7 @@ def test_two_converts_started_together_one_runs_the_other_is_refused_naming_its_
 def test_a_second_convert_of_the_same_shard_is_refused_while_other_shards_run(slow_src: Path, tmp_path: Path) -> None:
     dst = tmp_path / "out"
     first = _convert(slow_src, dst, "--shard", "0/2")
-    _wait_for(lock_path(dst, 0, 2), first)
+    _wait_for_lock(lock_path(dst, 0, 2), first)
     # Stopped while it holds the lock, so the second run surely meets it however fast the first is.
     first.send_signal(signal.SIGSTOP)
     try:
@@ -95,7 +101,7 @@ def test_a_second_frames_run_into_the_same_out_is_refused_and_the_first_export_i
     src = events_dir / "prophesee_evt2/expelliarmus_evt2_sample.raw"
     out = tmp_path / "out"
     first = _frames(src, out)
-    _wait_for(out / ".megaevent-frames.lock", first)
+    _wait_for_lock(out / ".megaevent-frames.lock", first)
     first.send_signal(signal.SIGSTOP)
     try:
         second = _frames(src, out)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -52,6 +53,11 @@ def exclusive(path: Path) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = _holder(fd)
+            for _ in range(20):  # the holder writes its pid just after taking the lock
+                if holder != "unknown":
+                    break
+                time.sleep(0.005)
+                holder = _holder(fd)
             os.close(fd)
             raise Busy(path, holder) from None
         except BaseException:
