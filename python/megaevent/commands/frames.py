@@ -558,7 +558,10 @@ def _export(args, src, out, sets, pairs, size, chosen_sets, counts, total, made)
     except BaseException as exc:
         if not written:
             _undo(made)
-        if isinstance(exc, (ValueError, OSError)):
+        if isinstance(exc, OSError):  # disk full, file too large, read-only: say where, and what a rerun needs
+            rerun = "rerun to export" if not written else "the frames written are whole; rerun with --overwrite to redo the export"
+            return _error(f"{exc.filename or out}: cannot write: {exc.strerror or exc} ({rerun})", 1)
+        if isinstance(exc, ValueError):
             return _error(str(exc), 1)
         raise
     print(f"wrote {written} {args.representation} frames ({args.format}) in {len(chosen_sets)} set(s) to {out}/", file=sys.stderr)
