@@ -77,8 +77,17 @@ pub fn decode_rgb_draft(bytes: &[u8], choose: impl FnOnce(usize, usize) -> usize
         check_size(width, height)?;
         let d = choose(width, height);
         if matches!(d, 2 | 4 | 8) && matches!(info.pixel_format, jpeg_decoder::PixelFormat::RGB24 | jpeg_decoder::PixelFormat::L8) {
-            // Asking for exactly ceil(side / d) makes the decoder pick the factor d.
-            let (sw, sh) = dec.scale(width.div_ceil(d) as u16, height.div_ceil(d) as u16).map_err(bad)?;
+            // The decoder takes the largest reduction that meets either side of the request, so
+            // only the longer side asks (ceil(side / d) picks d): a short side of a few pixels
+            // is met by a larger factor too, which gave a 2 x 17 JPEG at d = 4 a 1 x 3 image.
+            let (want_w, want_h) = match width >= height {
+                true => (width.div_ceil(d) as u16, u16::MAX),
+                false => (u16::MAX, height.div_ceil(d) as u16),
+            };
+            let (sw, sh) = dec.scale(want_w, want_h).map_err(bad)?;
+            if (sw as usize, sh as usize) != (width.div_ceil(d), height.div_ceil(d)) {
+                return Err(Error::invalid(format!("JPEG decoder reduced {width} x {height} to {sw} x {sh}, not by {d}")));
+            }
             let pixels = dec.decode().map_err(bad)?;
             let (sw, sh) = (sw as usize, sh as usize);
             match info.pixel_format {
@@ -227,6 +236,20 @@ mod tests {
         assert_eq!(decode_rgb_draft(&png, |_, _| 2, &mut img).unwrap(), (64, 48));
         assert_eq!((img.width, img.height), (64, 48));
         assert!(decode_rgb_draft(&jpeg[..jpeg.len() / 2], |_, _| 2, &mut img).is_err());
+    }
+
+    #[test]
+    fn fuzz_draft_decoding_of_a_thin_jpeg_reduces_by_the_chosen_factor() {
+        // cargo fuzz (target codec_roundtrip): 2 x 17 at d = 4 came out 1 x 3 (reduced by 8),
+        // since ceil(2 / 4) = ceil(2 / 8) met the request's width.
+        let mut img = RgbImage::default();
+        for (w, h) in [(2, 17), (17, 2), (1, 1), (3, 64), (64, 3)] {
+            let jpeg = crate::imaging::jpeg::encode_jpeg(&vec![77; w * h * 3], w, h, 3, 80).unwrap();
+            for d in [2, 4, 8] {
+                assert_eq!(decode_rgb_draft(&jpeg, |_, _| d, &mut img).unwrap(), (w, h));
+                assert_eq!((img.width, img.height), (w.div_ceil(d), h.div_ceil(d)), "{w} x {h} at 1/{d}");
+            }
+        }
     }
 
     #[test]
