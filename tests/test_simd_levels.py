@@ -70,6 +70,9 @@ _SCRIPT = textwrap.dedent(
                                                    ((0.7, 1.4), (0.0, 0.05), (0.0, 0.02)), 5, 0))
     put("augment/float", _core.augment_frames(imgs.astype(np.float32) / 255, boxes, 42, [0.0] * 3, [1.0] * 3))
 
+    rows = np.random.default_rng(4).standard_normal((3000, 8448 // 4 + 7), dtype=np.float32)  # lanes and a tail
+    put("search/top_k", *_core.inner_product_top_k(rows, rows[[5, 17]] + 0.5, 20))
+
     photo = scene(9, 150, 211)
     jpeg = _core.encode_jpeg(photo, quality=85)
     decoded = _core.decode_image(jpeg)
