@@ -23,17 +23,12 @@ _SCAN_QUERIES = 4  # up to this many queries, the core's single scan beats a mat
 
 
 def scores(database: np.ndarray, queries: np.ndarray) -> np.ndarray:
-    """``queries @ database.T`` as float32 (Q, N).
-
-    Up to three queries against an in-memory float32 database run as one sgemv each over the whole
-    database (OpenBLAS, both cores, a single call: the fewest thread hand-offs, which is what suffers
-    when other jobs share the cores). Otherwise blocks of database rows (converted to float32 as they
-    go) meet all queries in one product each, so the database is streamed once; pages of a read-only
-    memory-mapped database are released as it is read.
+    """``queries @ database.T`` as float32 (Q, N): blocks of database rows (converted to float32 as
+    they go) meet all queries in one product each, so the database is streamed once; pages of a
+    read-only memory-mapped database are released as it is read. (A few queries against an
+    in-memory database take the core's scan instead, in :func:`exact_search`.)
     """
     n, d = database.shape
-    if len(queries) <= 3 and database.dtype == np.float32 and not isinstance(database, np.memmap):
-        return np.stack([database @ q for q in queries])
     out = np.empty((len(queries), n), np.float32)
     step = max(64, _BLOCK_BYTES // (4 * d))
     read = 0
