@@ -45,13 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--protocol", default="paper", choices=PROTOCOLS, help="paper: the brief's pairs; pooled: the authors' pooled database")
     p.add_argument("--i2e", action="store_true", help="Real2Sim: REF/QUERY hold intensity images, or DATA's windows take the intensity "
                    "frames recorded beside their events (AEDAT 4.0 DAVIS frames, Brisbane's /dvs/image_raw); the Rust I2E converts them")
-    p.add_argument("--i2e-variant", default="saccade", choices=["saccade", "published"])
+    p.add_argument("--i2e-variant", default="saccade", choices=["saccade", "published"],
+                   help="I2E variant for --i2e (default: %(default)s, the one MegaEvent trained on)")
     p.add_argument("--i2e-max-gap-ms", type=positive_float, default=None,
                    help="with --i2e and DATA: a window takes the intensity frame nearest its time within this (default: the window length)")
     p.add_argument("--seed", type=int, default=0, help="seed of the I2E conversion and the preview picks")
     p.add_argument("--radius-m", type=positive_float, default=25.0, help="a match is correct within this distance (default: %(default)s)")
     p.add_argument("--index", default="flat", choices=["flat", "fp16", "ivfpq", "hnsw"], help="search index (default: exact)")
-    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--batch-size", type=positive_int, default=16, help="frames per forward pass (default: %(default)s)")
     p.add_argument("--workers", type=int, default=None, help="DataLoader workers rendering frames (default: 1 on CPU, 4 on CUDA)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     p.add_argument("--cache", default=None, help="descriptor cache folder (default: OUT/cache)")
@@ -66,8 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweeps", default=None, help="Springfield: comma-separated query sweeps (default: day,dawn; pooled: all three)")
     p.add_argument("--percentile", type=float, default=99.0, help="accumulate normalisation percentile of dataset windows")
     p.add_argument("--label", default=None, help="row label of the results table (default: the checkpoint's name)")
-    p.add_argument("--no-figures", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-figures", action="store_true", help="skip the recall curve, error map and preview figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def _fail(message: str, code: int = 1) -> int:
