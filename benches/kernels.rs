@@ -1,7 +1,8 @@
 //! Criterion benches of the core kernels: `cargo bench -p megaevent-core`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use megaevent_core::{batch, render, Column, Dtype, Events, Representation, Sensor, WindowSpec};
+use megaevent_core::frames::{batch, render};
+use megaevent_core::{Column, Dtype, Events, Representation, Sensor, WindowSpec};
 
 /// Deterministic pseudo-random events, uniform over the sensor: every window touches pixels
 /// all over it (the Python benchmark has a clustered stream closer to a real scene).
@@ -55,7 +56,7 @@ fn bench(c: &mut Criterion) {
 
     let davis = synthetic(10_000_000, 346, 260, 10_000_000);
     let ev = events(&davis);
-    let wins = megaevent_core::window::windows(&ev.t.unwrap(), WindowSpec::new(50_000)).unwrap();
+    let wins = megaevent_core::events::window::windows(&ev.t.unwrap(), WindowSpec::new(50_000)).unwrap();
     let mut g = c.benchmark_group("windows_10s_346x260_1Mevs");
     g.throughput(Throughput::Elements(10_000_000));
     g.sample_size(10);

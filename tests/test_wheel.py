@@ -112,7 +112,7 @@ def test_sdist_holds_what_a_source_build_needs():
         pytest.skip("no built sdist: run scripts/build-wheels (writes dist/)")
     with tarfile.open(sdists[-1]) as t:
         names = {n.split("/", 1)[1] for n in t.getnames() if "/" in n}
-    for need in ("pyproject.toml", "Cargo.toml", "Cargo.lock", "rust/megaevent-core/src/cpu.rs",
+    for need in ("pyproject.toml", "Cargo.toml", "Cargo.lock", "rust/megaevent-core/src/sys/cpu.rs",
                  "rust/megaevent-py/src/lib.rs", "python/megaevent/__init__.py", "README.md"):
         assert need in names, f"the sdist lacks {need}"
 
@@ -190,7 +190,7 @@ def test_full_demo_runs_from_the_wheel(tmp_path):
 
 def test_no_build_setting_raises_the_cpu_floor_and_only_the_cpu_module_probes():
     # A target-cpu or target-feature flag would make the wheel die on CPUs without the feature;
-    # a probe outside cpu.rs would escape MEGAEVENT_SIMD, so the level tests would miss its path.
+    # a probe outside sys/cpu.rs would escape MEGAEVENT_SIMD, so the level tests would miss its path.
     configs = [REPO / ".cargo" / "config.toml", REPO / ".cargo" / "config", REPO / "Cargo.toml", REPO / "pyproject.toml",
                REPO / "rust" / "megaevent-core" / "Cargo.toml", REPO / "rust" / "megaevent-py" / "Cargo.toml",
                REPO / "scripts" / "build-wheels", REPO / ".ci" / "run"]
@@ -199,4 +199,4 @@ def test_no_build_setting_raises_the_cpu_floor_and_only_the_cpu_module_probes():
             text = f.read_text()
             assert "target-cpu" not in text and "target-feature" not in text, f
     probes = [p.relative_to(REPO).as_posix() for p in (REPO / "rust").rglob("*.rs") if "is_x86_feature_detected" in p.read_text()]
-    assert probes == ["rust/megaevent-core/src/cpu.rs"]
+    assert probes == ["rust/megaevent-core/src/sys/cpu.rs"]

@@ -2,7 +2,7 @@
 //! events a naive sequential decode filters to the same range.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use megaevent_core::evt2::{plan, write, Chunk, Index, BLOCK_WORDS, RECORD_BYTES};
+use megaevent_core::formats::evt2::{plan, write, Chunk, Index, BLOCK_WORDS, RECORD_BYTES};
 
 type Record = (u16, u16, i64, u8);
 

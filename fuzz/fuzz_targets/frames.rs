@@ -4,9 +4,9 @@
 mod common;
 use common::{representation, Ctl};
 use libfuzzer_sys::fuzz_target;
-use megaevent_core::batch::render_windows;
-use megaevent_core::render::{render, FrameBuf};
-use megaevent_core::window::{windows, WindowSpec};
+use megaevent_core::frames::batch::render_windows;
+use megaevent_core::frames::render::{render, FrameBuf};
+use megaevent_core::events::window::{windows, WindowSpec};
 use megaevent_core::{Column, Dtype, Events, Representation, Sensor};
 
 const DTYPES: [Dtype; 9] = [Dtype::Bool, Dtype::U8, Dtype::I8, Dtype::U16, Dtype::I16, Dtype::U32, Dtype::I32, Dtype::U64, Dtype::I64];

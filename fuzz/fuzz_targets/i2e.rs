@@ -5,7 +5,7 @@ mod common;
 use common::{representation, Ctl};
 use libfuzzer_sys::fuzz_target;
 use megaevent_core::i2e::{events, frame_into, Published, Saccade, Variant};
-use megaevent_core::render::{render, FrameBuf};
+use megaevent_core::frames::render::{render, FrameBuf};
 use megaevent_core::{Column, Dtype, Events, Sensor};
 
 fn bytes_of<T: Copy>(v: &[T]) -> &[u8] {

@@ -3,7 +3,7 @@
 //! same on a second write.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use megaevent_core::imaging::write_npz;
+use megaevent_core::formats::write_npz;
 use std::io::Read;
 
 fn u16_at(b: &[u8], at: usize) -> usize {

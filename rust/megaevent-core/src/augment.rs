@@ -299,7 +299,7 @@ fn vertical(y: &Taps, plane: &[f32], s: usize, mean: f32, std: f32, out: &mut [f
         }
         // The same additions and multiplications in wider registers (no fused multiply-add): the
         // same bytes at every level, as tests/test_simd_levels.py checks.
-        if crate::cpu::level() >= crate::cpu::Level::Avx2 {
+        if crate::sys::cpu::level() >= crate::sys::cpu::Level::Avx2 {
             // SAFETY: the level never exceeds what the CPU has (cpu::level).
             return unsafe { avx2(y, plane, s, mean, std, out) };
         }

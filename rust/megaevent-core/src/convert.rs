@@ -8,12 +8,13 @@
 //! folder and renaming it into place ([`TEMP_SUFFIX`] marks the temporary files a killed run
 //! leaves, which the driver removes on the next run).
 
-use crate::column::{Column, Dtype, Events, Sensor};
+use crate::events::column::{Column, Dtype, Events, Sensor};
 use crate::error::{Error, Result};
 use crate::i2e::{self, EventList, Variant};
 use crate::imaging::png::{encode_png, Level, Pixels};
-use crate::imaging::{decode_rgb, decode_rgb_draft, write_npz, Crop, Filter, Geometry, Resizer, RgbImage, Size};
-use crate::render::{render_into, FrameMut, Representation, Scratch};
+use crate::formats::write_npz;
+use crate::imaging::{decode_rgb, decode_rgb_draft, Crop, Filter, Geometry, Resizer, RgbImage, Size};
+use crate::frames::render::{render_into, FrameMut, Representation, Scratch};
 use crate::FrameDtype;
 use rayon::prelude::*;
 use std::ffi::OsString;
@@ -151,22 +152,10 @@ struct Clock {
     last_cpu: u64,
 }
 
-#[cfg(unix)]
-fn thread_cpu_nanos() -> Option<u64> {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes one timespec into the valid pointer it is given.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
-}
-
-#[cfg(not(unix))]
-fn thread_cpu_nanos() -> Option<u64> {
-    None
-}
 
 impl Clock {
     fn new() -> Self {
-        Clock { nanos: [0; 7], cpu_nanos: [0; 7], last: Instant::now(), last_cpu: thread_cpu_nanos().unwrap_or(0) }
+        Clock { nanos: [0; 7], cpu_nanos: [0; 7], last: Instant::now(), last_cpu: crate::sys::os::thread_cpu_nanos().unwrap_or(0) }
     }
 
     fn lap(&mut self, stage: usize) {
@@ -174,7 +163,7 @@ impl Clock {
         let wall = (now - self.last).as_nanos() as u64;
         self.nanos[stage] += wall;
         self.last = now;
-        match thread_cpu_nanos() {
+        match crate::sys::os::thread_cpu_nanos() {
             Some(cpu) => {
                 self.cpu_nanos[stage] += cpu.saturating_sub(self.last_cpu);
                 self.last_cpu = cpu;

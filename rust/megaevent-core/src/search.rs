@@ -6,9 +6,9 @@
 //! computed the same way whatever the split of rows between threads (16 lanes, reduced in a
 //! fixed tree, no fused multiply-add), so results are the same bytes on every machine and thread
 //! count, and at every SIMD level (the lanes sit in SSE or AVX registers, chosen by
-//! [`crate::cpu::level`]).
+//! [`crate::sys::cpu::level`]).
 
-use crate::cpu::{self, Level};
+use crate::sys::cpu::{self, Level};
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 

@@ -3,7 +3,7 @@
 use crate::error::CoreError;
 use crate::frames::filled_array;
 use crate::threads;
-use megaevent_core::evt2::{self, Chunk, Index, RECORD_BYTES};
+use megaevent_core::formats::evt2::{self, Chunk, Index, RECORD_BYTES};
 use numpy::{PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
 

@@ -17,13 +17,13 @@ use pyo3::prelude::*;
 /// The SIMD level the kernels run at (`scalar`, `avx2` or `avx512`), after `MEGAEVENT_SIMD`.
 #[pyfunction]
 fn simd_level() -> &'static str {
-    megaevent_core::cpu::level().name()
+    megaevent_core::sys::cpu::level().name()
 }
 
 /// Why `MEGAEVENT_SIMD` was ignored, or None.
 #[pyfunction]
 fn simd_warning() -> Option<&'static str> {
-    megaevent_core::cpu::warning()
+    megaevent_core::sys::cpu::warning()
 }
 
 #[pymodule]

@@ -8,20 +8,20 @@
 use super::saccade::{self, Sink};
 use super::simd::Paint;
 use super::{events_ws, published, EventList, Variant, Workspace};
-use crate::column::{Column, Dtype, Events, Sensor};
+use crate::events::column::{Column, Dtype, Events, Sensor};
 use crate::error::{Error, Result};
-use crate::render::{frame_from_counts, render_into, to_u8, FrameMut, Representation, Scratch};
+use crate::frames::render::{frame_from_counts, render_into, to_u8, FrameMut, Representation, Scratch};
 
 /// The saccade variant's per-pixel counts (those every event frame is made from), or the
 /// published variant's codes `16 ON + OFF`.
 #[derive(Default)]
 pub(crate) struct Counts {
-    planes: Option<crate::counts::Counts>,
+    planes: Option<crate::frames::counts::Counts>,
     code: Vec<u8>,
 }
 
 struct CountSink<'a> {
-    counts: &'a mut crate::counts::Counts,
+    counts: &'a mut crate::frames::counts::Counts,
     wraps: Vec<usize>,
     events: u64,
 }
@@ -83,7 +83,7 @@ pub(crate) fn frame_ws(
     let Variant::Saccade(s) = variant else { unreachable!("the published variant returned above") };
     let counts = match &mut c.planes {
         Some(counts) if counts.sensor == sensor => counts,
-        slot => slot.insert(crate::counts::Counts::zeros(sensor)),
+        slot => slot.insert(crate::frames::counts::Counts::zeros(sensor)),
     };
     counts.clear();
     let mut sink = CountSink { counts, wraps: Vec::new(), events: 0 };
@@ -195,9 +195,9 @@ fn norm(thr: Option<f64>) -> impl Fn(u32) -> f32 {
 mod tests {
     use super::super::{events, frame_into, Published, Saccade};
     use super::*;
-    use crate::percentile::{plane_threshold, CountHist};
-    use crate::render::{accumulate_rgb, countmask_rgb};
-    use crate::render::{render, FrameBuf};
+    use crate::frames::percentile::{plane_threshold, CountHist};
+    use crate::frames::render::{accumulate_rgb, countmask_rgb};
+    use crate::frames::render::{render, FrameBuf};
 
     /// The multiset of non-zero counts of a dense histogram (`dense[v]` = pixels with count `v`).
     fn multiset(dense: &[u64]) -> CountHist {

@@ -44,12 +44,12 @@ pub mod published;
 pub mod saccade;
 mod simd;
 
-use crate::column::Sensor;
+use crate::events::column::Sensor;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use std::cell::RefCell;
 
-pub use crate::render::{FrameMut, Representation};
+pub use crate::frames::render::{FrameMut, Representation};
 pub use published::{PUBLISHED_SPAN_US, PUBLISHED_STEPS};
 
 /// The published I2E. `training = false` is the evaluation mode, bit-identical to the reference.

@@ -2,11 +2,11 @@
 //!
 //! Every kernel is plain element-wise code (float32 in IEEE order; Rust never fuses a multiply
 //! and an add on its own), so every instruction set gives the same bits. Levels: the x86_64
-//! baseline (SSE2) and AVX2, taken at [`crate::cpu`]'s level (AVX-512 runs the AVX2 variants;
+//! baseline (SSE2) and AVX2, taken at [`crate::sys::cpu`]'s level (AVX-512 runs the AVX2 variants;
 //! AVX-512 ones measured 10-30 % faster here and are not written yet).
 
-use crate::cpu::detected;
-pub use crate::cpu::{level, Level};
+use crate::sys::cpu::detected;
+pub use crate::sys::cpu::{level, Level};
 
 /// Defines `pub fn name(level: Level, args...)` running `body` compiled for `level`.
 macro_rules! multiversion {

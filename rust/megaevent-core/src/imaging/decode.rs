@@ -114,7 +114,7 @@ fn decode_jpeg(bytes: &[u8], out: &mut RgbImage) -> Result<()> {
         .set_max_width(u16::MAX as usize)
         .set_max_height(u16::MAX as usize)
         // zune-jpeg's intrinsics (AVX2 IDCT and colour conversion) follow the crate's level.
-        .set_use_unsafe(crate::cpu::level() >= crate::cpu::Level::Avx2);
+        .set_use_unsafe(crate::sys::cpu::level() >= crate::sys::cpu::Level::Avx2);
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
     let bad = |e: zune_jpeg::errors::DecodeErrors| Error::invalid(format!("corrupt or truncated JPEG: {e}"));
     dec.decode_headers().map_err(bad)?;

@@ -135,7 +135,7 @@ impl Default for Resizer {
         // `MEGAEVENT_SIMD` covers resizing too (a pre-AVX2 CPU gives up its SSE4.1 path).
         #[cfg(target_arch = "x86_64")]
         {
-            let ext = if crate::cpu::level() >= crate::cpu::Level::Avx2 { fr::CpuExtensions::Avx2 } else { fr::CpuExtensions::None };
+            let ext = if crate::sys::cpu::level() >= crate::sys::cpu::Level::Avx2 { fr::CpuExtensions::Avx2 } else { fr::CpuExtensions::None };
             // SAFETY: the level is at most what the CPU has.
             unsafe { inner.set_cpu_extensions(ext) };
         }

@@ -1,12 +1,12 @@
 //! Event frames: every representation of brief §3, rendered into caller-owned buffers so that a
 //! batch of windows writes straight into one stacked array.
 
-use crate::column::{Events, Sensor};
-use crate::counts::Counts;
+use crate::events::column::{Events, Sensor};
+use crate::frames::counts::Counts;
 use crate::error::{Error, Result};
-use crate::paint::paint;
-use crate::percentile::plane_threshold;
-use crate::surfaces::{exp_surface, latest_into, linear_surface, voxel, Latest};
+use crate::frames::paint::paint;
+use crate::frames::percentile::plane_threshold;
+use crate::frames::surfaces::{exp_surface, latest_into, linear_surface, voxel, Latest};
 
 /// How a window of events becomes a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -332,23 +332,6 @@ fn zeroed<T: Zeroed>(len: usize) -> Result<Vec<T>> {
     Ok(unsafe { Vec::from_raw_parts(ptr, len, len) })
 }
 
-/// Asks for transparent huge pages on a large, still untouched buffer, as NumPy does for its
-/// own arrays: a stack of frames is written once, and faulting it in 4 KiB at a time cost a
-/// tenth of the windowed rendering here.
-fn huge_pages<T>(v: &[T]) {
-    #[cfg(target_os = "linux")]
-    {
-        const HUGE: usize = 2 << 20;
-        let (start, end) = (v.as_ptr() as usize, v.as_ptr() as usize + std::mem::size_of_val(v));
-        let (lo, hi) = (start.next_multiple_of(HUGE), end / HUGE * HUGE);
-        if hi >= lo + 2 * HUGE {
-            // SAFETY: advice only, on whole pages inside the buffer; failure changes nothing.
-            unsafe { libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE) };
-        }
-    }
-    #[cfg(not(target_os = "linux"))]
-    let _ = v;
-}
 
 /// An owned frame buffer of any element type.
 #[derive(Debug, Clone, PartialEq)]
@@ -368,9 +351,9 @@ impl FrameBuf {
             FrameDtype::F32 => FrameBuf::F32(zeroed(len)?),
         };
         match &buf {
-            FrameBuf::U8(v) => huge_pages(v),
-            FrameBuf::U32(v) => huge_pages(v),
-            FrameBuf::F32(v) => huge_pages(v),
+            FrameBuf::U8(v) => crate::sys::os::huge_pages(v),
+            FrameBuf::U32(v) => crate::sys::os::huge_pages(v),
+            FrameBuf::F32(v) => crate::sys::os::huge_pages(v),
         }
         Ok(buf)
     }
@@ -397,7 +380,7 @@ impl FrameBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::column::testing::Owned;
+    use crate::events::column::testing::Owned;
 
     fn frame_u8(rep: Representation, ev: &[(u16, u16, i64, i8)], w: usize, h: usize) -> Vec<u8> {
         let owned = Owned::new(ev);

@@ -4,7 +4,7 @@
 //! an AVX2 gather for fields of up to 4 bytes, a scalar loop monomorphised on the field types
 //! otherwise, and a generic chunked path for mixed coordinate types.
 
-use crate::column::{Events, Field, Sensor, CHUNK};
+use crate::events::column::{Events, Field, Sensor, CHUNK};
 use crate::error::Result;
 
 /// Computes the keys of events `start..start + keys.len()`; false when one is off the sensor.
@@ -100,7 +100,7 @@ pub(crate) fn for_each_keys(events: &Events, sensor: Sensor, mut f: impl FnMut(&
 
 #[cfg(target_arch = "x86_64")]
 mod gather {
-    use crate::column::{Column, Events, Sensor};
+    use crate::events::column::{Column, Events, Sensor};
     use crate::Dtype;
     use std::arch::x86_64::*;
 
@@ -202,7 +202,7 @@ mod gather {
         /// its p (a 1-byte p in the high byte, as in `Packed::shuffle`), for r in 0..8.
         fn of(shuffle: &[i8; 16], stride: usize, low: &Column) -> Option<Window> {
             let end = shuffle.iter().map(|&b| b as i64 + 1).max().unwrap_or(0) as usize;
-            if 7 * stride + end > 128 || crate::cpu::level() < crate::cpu::Level::Avx512 {
+            if 7 * stride + end > 128 || crate::sys::cpu::level() < crate::sys::cpu::Level::Avx512 {
                 return None;
             }
             let (mut index, mut keep) = ([0u8; 64], 0u64);
@@ -255,7 +255,7 @@ mod gather {
 
     impl Layout {
         pub(super) fn of(events: &Events, sensor: Sensor) -> Option<Layout> {
-            if crate::cpu::level() < crate::cpu::Level::Avx2 {
+            if crate::sys::cpu::level() < crate::sys::cpu::Level::Avx2 {
                 return None;
             }
             let safe_len = [events.x, events.y, events.p].iter().map(|c| c.safe_len(4)).min().unwrap_or(0);
@@ -412,7 +412,7 @@ mod gather {
 
 #[cfg(not(target_arch = "x86_64"))]
 mod gather {
-    use crate::column::{Events, Sensor};
+    use crate::events::column::{Events, Sensor};
 
     /// No vector path off x86_64: the typed scalar loop does all the work.
     pub(super) struct Layout {
@@ -433,7 +433,7 @@ mod gather {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::column::Column;
+    use crate::events::column::Column;
     use crate::Dtype;
 
     /// Keys of `(x, y, p)` events stored with the given field types in one packed record, by

@@ -55,7 +55,7 @@ impl<T> Pool<T> {
         drop(freed);
         if freed_bytes > 0 && FREED.fetch_add(freed_bytes, Ordering::Relaxed) + freed_bytes >= TRIM_AFTER {
             FREED.store(0, Ordering::Relaxed);
-            trim();
+            crate::sys::os::malloc_trim();
         }
     }
 
@@ -69,16 +69,6 @@ impl<T> Pool<T> {
 /// memory back to the system.
 const TRIM_AFTER: usize = 64 << 20;
 static FREED: AtomicUsize = AtomicUsize::new(0);
-
-/// glibc keeps freed memory in its arenas for reuse, so without this a frame of a whole
-/// recording would leave the process hundreds of MB larger after its buffers were freed.
-fn trim() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only returns free memory to the system.
-    unsafe {
-        libc::malloc_trim(0);
-    }
-}
 
 fn bytes<T>(v: &Vec<T>) -> usize {
     v.capacity() * std::mem::size_of::<T>()

@@ -1,9 +1,9 @@
 //! Rendering every window of a stream in one call, parallel over windows.
 
-use crate::column::{Events, Sensor};
+use crate::events::column::{Events, Sensor};
 use crate::error::{Error, Result};
-use crate::render::{render_into, with_scratch, FrameBuf, Representation};
-use crate::window::Window;
+use crate::frames::render::{render_into, with_scratch, FrameBuf, Representation};
+use crate::events::window::Window;
 use rayon::prelude::*;
 
 /// Renders each window into a stacked `(K, *frame_shape)` buffer. Each window is rendered by one
@@ -28,9 +28,9 @@ pub fn render_windows(rep: Representation, events: &Events, sensor: Sensor, wind
             $v.par_chunks_mut(len.max(1)).zip(windows.par_iter()).try_for_each(|(frame, w)| {
                 let ev = events.slice(w.begin, w.end);
                 with_scratch(sensor, |scratch| {
-                    render_into(rep, &ev, sensor, Some(w.t_end), scratch, crate::render::FrameMut::$variant(frame), false)
+                    render_into(rep, &ev, sensor, Some(w.t_end), scratch, crate::frames::render::FrameMut::$variant(frame), false)
                 })
-                .map_err(|e| crate::counts::offset_index(e, w.begin))
+                .map_err(|e| crate::frames::counts::offset_index(e, w.begin))
             })
         };
     }

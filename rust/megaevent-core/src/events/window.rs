@@ -5,7 +5,7 @@
 //! *complete* when its end does not pass `stop`; the trailing partial window is dropped unless
 //! `keep_partial` is set, so every emitted window spans the same time.
 
-use crate::column::Column;
+use crate::events::column::Column;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 
@@ -44,7 +44,7 @@ pub fn check_sorted(t: &Column) -> Result<()> {
     let first_back = |s: usize| -> Option<(usize, i64, i64)> {
         let (start, end) = (s * SLICE, ((s + 1) * SLICE).min(t.len()));
         let mut prev = if start == 0 { i64::MIN } else { t.get(start - 1) };
-        let mut buf = [0i64; crate::column::CHUNK];
+        let mut buf = [0i64; crate::events::column::CHUNK];
         let mut at = start;
         while at < end {
             let n = buf.len().min(end - at);
@@ -142,7 +142,7 @@ pub fn windows(t: &Column, spec: WindowSpec) -> Result<Vec<Window>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::column::Dtype;
+    use crate::events::column::Dtype;
 
     fn col(v: &[i64]) -> Vec<u8> {
         v.iter().flat_map(|x| x.to_ne_bytes()).collect()

@@ -4,7 +4,7 @@
 //! table of ready-made pixels for the pairs below [`PAIR`]; eight pixels at a time are looked up
 //! with one AVX2 gather and packed to 24 bytes with one shuffle.
 
-use crate::counts::Counts;
+use crate::frames::counts::Counts;
 use rayon::prelude::*;
 
 /// Pixels whose ON and OFF counts are both below this are painted from [`PairTable`].
@@ -94,7 +94,7 @@ mod simd {
 
     /// Paints a leading run of pixels with AVX2 and returns how many; the caller paints the rest.
     pub(super) fn paint(rgb: &mut [u8], pairs: &[u16], table: &PairTable, pixel: &impl Fn(u32, u32) -> [u8; 3]) -> usize {
-        if crate::cpu::level() < crate::cpu::Level::Avx2 {
+        if crate::sys::cpu::level() < crate::sys::cpu::Level::Avx2 {
             return 0;
         }
         assert!(rgb.len() / 3 == pairs.len() / 2);
@@ -155,8 +155,8 @@ mod tests {
 
     #[test]
     fn sparse_counts_paint_like_dense_ones() {
-        use crate::column::testing::Owned;
-        use crate::column::Sensor;
+        use crate::events::column::testing::Owned;
+        use crate::events::column::Sensor;
         // A non-grey background, pairs past the table, and a pixel past 2^16 events.
         let bright = |on: u32, off: u32| [(on % 200) as u8 + 40, (off % 200) as u8 + 7, ((on * 3 + off) % 256) as u8];
         // 8.4 M keys: up to 65,625 events count sparsely.

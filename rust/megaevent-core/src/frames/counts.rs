@@ -1,11 +1,11 @@
 //! Per-pixel ON/OFF event counts.
 
-use crate::column::{Events, Sensor};
+use crate::events::column::{Events, Sensor};
 use crate::error::Result;
-use crate::filing::prefetch_line;
-use crate::keys::for_each_keys;
-use crate::percentile::{pair_marginals, CountHist};
-use crate::pool::Pool;
+use crate::sys::os::prefetch_line;
+use crate::frames::keys::for_each_keys;
+use crate::frames::percentile::{pair_marginals, CountHist};
+use crate::frames::pool::Pool;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -23,7 +23,7 @@ const PRIVATE_BUDGET: usize = 64 << 20;
 /// to at most 65,280 and cannot wrap a u16.
 const PRIVATE_MAX_THREADS: usize = 256;
 
-/// Private planes kept between calls (see [`crate::pool`]).
+/// Private planes kept between calls (see [`crate::frames::pool`]).
 static PRIVATE_PLANES: Pool<u8> = Pool::new(PRIVATE_BUDGET);
 
 /// How many keys ahead the private count asks for its plane's line: the one event in five off
@@ -390,8 +390,8 @@ pub(crate) fn offset_index(e: crate::Error, offset: usize) -> crate::Error {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::column::testing::Owned;
-    use crate::column::{Column, Dtype};
+    use crate::events::column::testing::Owned;
+    use crate::events::column::{Column, Dtype};
 
     #[test]
     fn counts_split_by_polarity_sign() {

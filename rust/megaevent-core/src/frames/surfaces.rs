@@ -3,12 +3,12 @@
 //! large frame spreads over the thread pool; a sparse surface zeroes its output and writes only
 //! the pixels its events touched.
 
-use crate::column::{Column, Events, Sensor, CHUNK};
-use crate::counts::{is_sparse, offset_index, reset_keys};
+use crate::events::column::{Column, Events, Sensor, CHUNK};
+use crate::frames::counts::{is_sparse, offset_index, reset_keys};
 use crate::error::Result;
-use crate::filing::Filing;
-use crate::keys::for_each_keys;
-use crate::pool::Pool;
+use crate::frames::filing::Filing;
+use crate::frames::keys::for_each_keys;
+use crate::frames::pool::Pool;
 use rayon::prelude::*;
 
 /// Pixels per block: a block's share of every plane is a few hundred KiB, and a 1280 x 720
@@ -411,7 +411,7 @@ fn fold_span(ts: &[i64], span: (i64, i64)) -> (i64, i64) {
         fn fold_avx2(ts: &[i64], span: (i64, i64)) -> (i64, i64) {
             fold(ts, span)
         }
-        if crate::cpu::level() >= crate::cpu::Level::Avx2 {
+        if crate::sys::cpu::level() >= crate::sys::cpu::Level::Avx2 {
             // SAFETY: the level is at most what the CPU has, so AVX2 is present.
             return unsafe { fold_avx2(ts, span) };
         }
@@ -487,7 +487,7 @@ pub(crate) fn voxel(events: &Events, sensor: Sensor, bins: usize, sums: &mut Vec
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::column::testing::Owned;
+    use crate::events::column::testing::Owned;
 
     #[test]
     fn voxel_spans_past_i64_spread_times_by_their_true_distance() {

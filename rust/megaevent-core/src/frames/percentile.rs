@@ -254,7 +254,7 @@ mod simd {
 
     /// Tallies a leading run of `data` (a multiple of 16 values) and returns its length.
     pub(super) fn tally(data: &[u16], on: &mut CountHist, off: &mut CountHist) -> usize {
-        if crate::cpu::level() < crate::cpu::Level::Avx2 {
+        if crate::sys::cpu::level() < crate::sys::cpu::Level::Avx2 {
             return 0;
         }
         // SAFETY: the level is at most what the CPU has, so AVX2 is present.

@@ -1,5 +1,7 @@
 //! Filing items into the buckets of their bands, pass 1 of every banded scatter.
 
+use crate::sys::os::prefetch_line;
+
 /// Raw write cursors into the spare room of a set of buckets, one chunk of items at a time.
 /// Cursors rather than `push`: a push reloads and stores its Vec's length, and the next item of
 /// the same bucket waits on that store. Each write also prefetches its bucket 512 B ahead, since
@@ -50,15 +52,3 @@ impl<T: Copy> Drop for Filing<'_, T> {
     }
 }
 
-/// Asks for the cache line at `at` ahead of a use; a hint that never faults, whatever the
-/// address (a write-intent prefetchw measured the same here).
-#[inline(always)]
-pub(crate) fn prefetch_line(at: *const i8) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: a prefetch reads nothing architecturally; SSE is part of x86_64.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at)
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = at;
-}
