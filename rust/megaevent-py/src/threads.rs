@@ -21,11 +21,9 @@ static FIRST: OnceLock<(u32, bool)> = OnceLock::new();
 ///
 /// In the process that ran the first kernel, a call from Python's main thread runs on rayon's
 /// global pool as one of its workers: the main thread joined the pool on the first kernel, so a
-/// call starts working at once instead of waking a worker and sleeping. On this VM a worker woken
-/// after a long single-threaded stretch (another library's call, a Python loop) takes
-/// milliseconds to come back: a 2 M-event frame right after eventcv's `redblue` took 8.3 to 9.7 ms
-/// (median) with the caller asleep and 5.2 to 5.7 ms with it working. Back to back the two were
-/// within this VM's noise (one set of runs measured 15 % slower, another the same). A call from
+/// call starts working at once instead of waking a worker and sleeping: a worker woken after a
+/// long single-threaded stretch (another library's call, a Python loop) can take milliseconds to
+/// come back (`benches/NOTES.md`). A call from
 /// any other thread runs on a second pool of the same size, so that it keeps every core while the
 /// main thread is busy in Python.
 ///

@@ -27,9 +27,7 @@ const PRIVATE_MAX_THREADS: usize = 256;
 static PRIVATE_PLANES: Pool<u8> = Pool::new(PRIVATE_BUDGET);
 
 /// How many keys ahead the private count asks for its plane's line: the one event in five off
-/// the scene's edges lands on a line outside L2, and the prefetch overlaps those misses
-/// (in-process A/B on Zen 3: 1.05 to 1.27 times the median speed of a 2 M-event frame; 32 ahead
-/// measured the same).
+/// the scene's edges lands on a line outside L2, and the prefetch overlaps those misses.
 const PREFETCH_KEYS: usize = 16;
 
 /// Keys per step of the merge of private planes: a step's counts (256 KiB) stay in L2 from the
@@ -61,8 +59,8 @@ const SLICE_EVENTS: usize = 1 << 16;
 /// `work(&mut part, begin, end)` over slices of a stream of `n` events, dealt out in order to
 /// whichever of at most `threads` threads of the pool comes free, each thread working into its
 /// own part made by `part()`. Fixed slices would leave one thread idle while the other
-/// finishes: a worker woken from sleep joins 0.1 to 1 ms late on this VM, and one vCPU often
-/// runs slower than the other. Gives the parts of the threads that took a slice; an error is the
+/// finishes: a worker woken from sleep joins late, and on shared machines one vCPU often runs
+/// slower than another. Gives the parts of the threads that took a slice; an error is the
 /// one at the stream's first bad event, whatever the timing, with the event's own index.
 fn over_slices<T: Send>(
     n: usize,

@@ -5,9 +5,8 @@ use crate::sys::os::prefetch_line;
 /// Raw write cursors into the spare room of a set of buckets, one chunk of items at a time.
 /// Cursors rather than `push`: a push reloads and stores its Vec's length, and the next item of
 /// the same bucket waits on that store. Each write also prefetches its bucket 512 B ahead, since
-/// the bucket lines are cold and a store that misses stalls the stores behind it (filing
-/// precomputed keys took 2.4 ns a key with `push` here, 1.05 ns like this). The buckets' lengths
-/// are set on drop.
+/// the bucket lines are cold and a store that misses stalls the stores behind it (twice as fast
+/// as `push`: `benches/NOTES.md`). The buckets' lengths are set on drop.
 pub(crate) struct Filing<'a, T: Copy> {
     buckets: &'a mut [Vec<T>],
     cursors: &'a mut [*mut T],

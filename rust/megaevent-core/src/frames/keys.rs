@@ -117,7 +117,7 @@ mod gather {
     }
 
     /// Bytes ahead of the loop to prefetch: the hardware prefetcher alone leaves the gathers
-    /// waiting on memory (measured: 4 KiB ahead takes 25 % off the key loop).
+    /// waiting on memory.
     const PREFETCH_AHEAD: usize = 4096;
 
     impl Lane {
@@ -187,8 +187,7 @@ mod gather {
 
     /// Eight records read as two 64-byte loads and one two-source byte permute (AVX-512 VBMI)
     /// that moves their x, y and p to words, instead of eight 16-byte loads, four inserts and
-    /// four shuffles (27 % fewer perf samples in the key loop of a 2 M-event frame; the frame
-    /// gains less, since the loop mostly waits on memory).
+    /// four shuffles: fewer instructions in a loop that mostly waits on memory.
     struct Window {
         /// Output byte b takes byte `index[b]` of the 128 loaded; bytes outside `keep` are zero.
         index: [u8; 64],

@@ -114,9 +114,7 @@ mod simd {
         );
         let join = _mm256_setr_epi32(0, 1, 2, 4, 5, 6, 3, 7);
         // Empty pixels take the gather too: real windows mix empty and busy groups of eight at
-        // random, and a branch to skip the empty ones mispredicted more than the gather costs
-        // (measured: windowed rendering 1.1 times as fast without it, on synthetic and on
-        // DAVIS 346 data).
+        // random, and a branch to skip the empty ones mispredicted more than the gather costs.
         let mut px = 0;
         // A group stores 32 bytes for 24, so it needs 3 more pixels of room behind it.
         while px + 11 <= n {

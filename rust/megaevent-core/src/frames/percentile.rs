@@ -242,8 +242,8 @@ impl CountHist {
 
 /// Counts 1 to [`simd::VECTOR_MAX`] tallied sixteen at a time (AVX2): one counter vector per
 /// count value, bumped by a compare, with no branch per pixel. Real windows mix empty and busy
-/// pixels at random, so a per-group "all empty" test mispredicts more than it saves (measured:
-/// 2.5 times as long on a DAVIS window, 3.3 times on a 1280 x 720 EVT3 recording).
+/// pixels at random, so a per-group "all empty" test mispredicts more than it saves
+/// (`benches/NOTES.md`).
 #[cfg(target_arch = "x86_64")]
 mod simd {
     use super::CountHist;

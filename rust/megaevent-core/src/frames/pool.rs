@@ -1,5 +1,5 @@
-//! Buffers kept between calls: fresh pages cost a fault each (about 2 µs here), which for a few
-//! MB of filed keys is more than the counting itself.
+//! Buffers kept between calls: fresh pages cost a fault each, which for a few MB of filed keys
+//! is more than the counting itself.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;

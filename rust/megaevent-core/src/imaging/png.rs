@@ -12,8 +12,8 @@ pub enum Pixels<'a> {
 /// Compression effort.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Level {
-    /// fdeflate's PNG-tuned fast mode with the `Up` filter: about 0.1 ms for a 224 x 224 event
-    /// frame, files a little larger than zlib's.
+    /// fdeflate's PNG-tuned fast mode with the `Up` filter: several times zlib's speed, files a
+    /// little larger.
     Fast,
     /// zlib level 6, adaptive filters.
     Default,

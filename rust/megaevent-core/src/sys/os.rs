@@ -2,7 +2,7 @@
 //! changes no result: one place for the `unsafe` and the `cfg`s.
 
 /// Asks for the cache line at `at` ahead of a use; a hint that never faults, whatever the
-/// address (a write-intent prefetchw measured the same here).
+/// address (a write-intent prefetchw is no faster: `benches/NOTES.md`).
 #[inline(always)]
 pub(crate) fn prefetch_line(at: *const i8) {
     #[cfg(target_arch = "x86_64")]
