@@ -63,7 +63,7 @@ class Noise:
 
 @dataclass
 class SwapPolarity:
-    """Polarity inversion of brief §4: swaps the red (ON) and blue (OFF) channels of
+    """Polarity inversion (``docs/noise.md``): swaps the red (ON) and blue (OFF) channels of
     ``(H, W, 3)`` or ``(N, H, W, 3)`` accumulate or countmask frames, each with probability
     ``p``. Item ``i`` decides from ``(seed, i)``, so a run is reproducible and does not depend on
     how items are batched; indices advance like :class:`Noise`'s, or pass ``index``."""

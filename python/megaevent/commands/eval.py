@@ -6,7 +6,7 @@
 REF and QUERY are ``megaevent frames`` exports (a set folder with ``frames.csv``, or an export
 holding one set) or image folders with ``@utm_east@utm_north@...`` names: event frames, or with
 ``--i2e`` intensity images turned into frames by the Rust I2E. DATA is a dataset as downloaded;
-``--protocol paper`` runs the brief's pairs, ``pooled`` the authors' pooled database. With
+``--protocol paper`` runs the pairs of the paper's tables (``docs/protocols.md``), ``pooled`` the authors' pooled database. With
 ``--i2e`` a dataset's windows are described by the I2E of the intensity frames recorded beside
 their events (Real2Sim: DAVIS frames in AEDAT 4.0 files, Brisbane's ``/dvs/image_raw``).
 """
@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference", help="reference set: a megaevent frames export or an image folder with @utm@ names")
     p.add_argument("--query", help="query set, as --reference")
     p.add_argument("--dataset", help="dataset adapter for DATA: brisbane, nsavp, nyc, springfield, generic or auto")
-    p.add_argument("--protocol", default="paper", choices=PROTOCOLS, help="paper: the brief's pairs; pooled: the authors' pooled database")
+    p.add_argument("--protocol", default="paper", choices=PROTOCOLS, help="paper: the pairs of the paper's tables (docs/protocols.md); pooled: the authors' pooled database")
     p.add_argument("--i2e", action="store_true", help="Real2Sim: REF/QUERY hold intensity images, or DATA's windows take the intensity "
                    "frames recorded beside their events (AEDAT 4.0 DAVIS frames, Brisbane's /dvs/image_raw); the Rust I2E converts them")
     p.add_argument("--i2e-variant", default="saccade", choices=["saccade", "published"],

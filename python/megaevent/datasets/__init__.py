@@ -2,7 +2,7 @@
 
 ``open_dataset(root, name)`` returns an adapter whose ``window_sets()`` are the traverses,
 sessions or splits (windows of recordings, each with a UTM position) and whose ``pairs()`` are
-the reference/query protocols of the brief (§7). ``name`` is ``brisbane``, ``nsavp``, ``nyc``,
+the reference/query protocols of ``docs/protocols.md``. ``name`` is ``brisbane``, ``nsavp``, ``nyc``,
 ``springfield`` or ``generic`` (a folder of recordings plus a CSV of positions); ``auto`` picks
 by the files present (every release layout of :data:`LAYOUTS`). A missing or misnamed file raises
 :class:`DatasetFileError` naming the file and where it was expected; :func:`selection_options`

@@ -1,5 +1,5 @@
 """What every dataset adapter produces: window sets (windows of recordings with UTM positions)
-and the reference/query pairs of the evaluation protocols (brief §7).
+and the reference/query pairs of the evaluation protocols (``docs/protocols.md``).
 
 A :class:`WindowSet` is a table of windows, one row each: which recording, ``[t_start, t_end)``
 in that recording's clock (µs), easting/northing at the window time of the set's convention, and

@@ -33,7 +33,7 @@ In both, ``offsets_s[name]`` (s, default 0) is added to the event time before th
 up. The default is ``"video"``: it is the dataset's own documented mapping and needs no number
 the user must supply; ``"utc"`` without the fitted offsets assumes the two clocks agree. Every
 set's ``meta`` records the convention and the offsets, and the export manifest and evaluation
-report carry them. Protocol (brief §7): reference Sunset 1 against the queries Daytime, Morning
+report carry them. Protocol (``docs/protocols.md``): reference Sunset 1 against the queries Daytime, Morning
 and Sunrise (the pairs whose traverses are read); every 50 ms window that the GPS covers.
 """
 

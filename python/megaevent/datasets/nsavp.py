@@ -12,7 +12,7 @@ Layouts read (files anywhere below the root):
 
 Events and poses share TAI, so no clock offset. ``sequences`` picks any sequence (``R0_FA0``,
 ``R0_FN0``, ...); by default every sequence whose event file of ``camera`` is present. Protocol
-(brief §7): reference ``R0_FS0`` against query ``R0_FA0``, and ``R0_RS0`` against ``R0_RA0``
+(``docs/protocols.md``): reference ``R0_FS0`` against query ``R0_FA0``, and ``R0_RS0`` against ``R0_RA0``
 (640 x 480), the pairs whose sequences are read; every 50 ms window the poses cover.
 """
 

@@ -17,7 +17,7 @@ skipped with a warning. ``sessions`` reads only the sessions named.
 Clocks: a fix at wall time ``w`` lies at camera time ``t_first + (w - file start)``, ``t_first``
 being the recording's first event (file names have one-second resolution). Both wall clocks are
 the same naive local time, read here as if UTC so daylight-saving time never shifts one.
-Places (brief §7, the dataset's own generator): every GPS fix (about 1 Hz) inside a recording is
+Places (``docs/protocols.md``, the dataset's own generator): every GPS fix (about 1 Hz) inside a recording is
 a place, with one window centred on it; a seeded random ``query_fraction`` (10 %) of the places
 are the queries, the other 90 % the database.
 """

@@ -14,7 +14,7 @@ manifests: given the parent, the adapter reads ``raw/``. ``sweeps`` picks the qu
 dawn and night; the paper's protocol uses day and dawn, the default).
 
 Clocks: laptop time (ns) = ``alpha * 1000 * camera µs + beta_prime_ns + delta_ns``; a fix next
-to a gap sample (``in_gap`` non-zero) is not used. Protocol (brief §7): the database is every
+to a gap sample (``in_gap`` non-zero) is not used. Protocol (``docs/protocols.md``): the database is every
 window of every kept partition of the 7 database sessions, consecutive from the partition's
 first event and counted as eventcv counts slices (``ceil((last - first) / window)``, so the final
 partial window stays: 132,569 at 50 ms), less those whose centre has no valid GPS; the queries

@@ -1,4 +1,4 @@
-"""Evaluation: ground truth, Recall@N, descriptors of frame sets, reports and latency (brief §7).
+"""Evaluation: ground truth, Recall@N, descriptors of frame sets, reports and latency (``docs/protocols.md``).
 
     >>> from megaevent import eval as me
     >>> pos = me.positives(reference_utm, query_utm, radius_m=25.0)

@@ -1,4 +1,4 @@
-"""Descriptor-to-match latency, one query at a time (brief §7, the authors' ``scripts/latency.py``).
+"""Descriptor-to-match latency, one query at a time (``docs/protocols.md``, the authors' ``scripts/latency.py``).
 
     >>> from megaevent.model import MegaEvent
     >>> from megaevent.eval.latency import measure, format_table

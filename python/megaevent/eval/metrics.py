@@ -5,7 +5,7 @@ boundary included: ``dx*dx + dy*dy <= r*r`` in float64, the one rule used everyw
 positives, recall and recall-at-distance agree exactly. Positives come from a KD-tree over the
 references (never a dense queries x references matrix: Springfield is 5,557 x 132,569).
 
-Two Recall@N conventions (brief §7), both reported and labelled:
+Two Recall@N conventions (``docs/eval.md``), both reported and labelled:
 
 - ``"scorable"``: queries with no reference within the radius are left out; the authors' code
   and so the paper's tables.

@@ -1,4 +1,4 @@
-"""Shapes of the MegaEvent network (brief §5). Plain dataclasses: no torch needed to read them."""
+"""Shapes of the MegaEvent network (``docs/model.md``). Plain dataclasses: no torch needed to read them."""
 
 from __future__ import annotations
 

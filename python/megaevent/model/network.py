@@ -1,4 +1,4 @@
-"""The MegaEvent retrieval network: DINOv2 ViT -> SALAD -> Linear -> L2 (brief §5)."""
+"""The MegaEvent retrieval network: DINOv2 ViT -> SALAD -> Linear -> L2 (``docs/model.md``)."""
 
 from __future__ import annotations
 

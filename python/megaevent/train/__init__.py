@@ -1,4 +1,4 @@
-"""Training: the multi-stream MegaLoc regime on synthetic events (brief §6; ``megaevent train``).
+"""Training: the multi-stream MegaLoc regime on synthetic events (``docs/train.md``; ``megaevent train``).
 
     >>> from megaevent.train import load_config, preset, train
     >>> ckpt = train("tiny", "runs/tiny", streams=["places/"], steps=300, seed=0)

@@ -1,4 +1,4 @@
-"""The training augmentation, in the authors' order (brief §6), seeded per sample.
+"""The training augmentation, in the authors' order (``docs/train.md``), seeded per sample.
 
 1. domain randomisation on the accumulate frame in [0, 1]: gain, pixel dropout, spurious
    events, clamp (:func:`megaevent.noise.inject_noise`, Rust; preset ``augment.noise``);

@@ -1,4 +1,4 @@
-"""The six streams of the released recipe and how each groups its images into places (brief §6).
+"""The six streams of the released recipe and how each groups its images into places (``docs/train.md``).
 
 Each reads the dataset as it is distributed (or its ``megaevent convert`` mirror: names and
 folders are kept, only the extension may change, so files are matched by stem):

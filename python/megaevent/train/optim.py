@@ -1,4 +1,4 @@
-"""What trains, the AdamW parameter groups and the learning-rate schedule (brief §6).
+"""What trains, the AdamW parameter groups and the learning-rate schedule (``docs/train.md``).
 
 * Trainable: the last ``trainable.blocks`` backbone blocks (-1: all) with the final norm, the
   patch embedding (``trainable.patch_embed``), every backbone LayerNorm (``trainable.norms``),

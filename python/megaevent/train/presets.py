@@ -1,4 +1,4 @@
-"""Named starting configs: the authors' released recipes (brief §6) and ``tiny``.
+"""Named starting configs: the authors' released recipes (``docs/train.md``) and ``tiny``.
 
 ``vits14`` / ``vitb14`` are ``configs/train/{vits,vitb}_salad.yaml`` of the authors' code: six
 streams of P = 64 places x K = 4 images (1,536 images a step), AdamW at 5e-5 with the encoder
@@ -34,7 +34,7 @@ from .config import (
     check,
 )
 
-#: The six streams of the released recipe, in the order that gives the brief's place-id offsets
+#: The six streams of the released recipe, in the order that gives their place-id offsets
 #: (GSV 0, SF-XL frontal 1e8, SF-XL lateral 2e8, MSLS 3e8, MegaScenes 4e8, ScanNet 5e8).
 RELEASED_STREAMS = (
     StreamConfig(kind="gsv_cities"),
