@@ -4,6 +4,19 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
+from typing import Callable
+
+
+def failure(command: str, default_code: int) -> Callable[..., int]:
+    """The ``_fail(message, code)`` of ``megaevent COMMAND``: one line on stderr, never a
+    traceback, and the exit status to return (``default_code`` unless the call names one)."""
+
+    def fail(message: str, code: int = default_code) -> int:
+        print(f"megaevent {command}: error: {message}", file=sys.stderr)
+        return code
+
+    return fail
 
 
 def _int(text: str) -> int:

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List
 
-from ._args import count, positive_float, positive_int
+from ._args import count, failure, positive_float, positive_int
 
 NAME = "demo"
 HELP = "the whole pipeline on a built-in route: synthetic places -> I2E events -> train the tiny model -> localise queries"
@@ -66,9 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--window-ms", type=positive_float, default=None, help="window length in ms (default: 50)")
 
 
-def _fail(message: str, code: int = 1) -> int:
-    print(f"megaevent demo: error: {message}", file=sys.stderr)
-    return code
+_fail = failure("demo", 1)
 
 
 # ----------------------------------------------------------------------------- the stream-only demo

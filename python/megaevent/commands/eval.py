@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from ._args import positive_float, positive_int
+from ._args import failure, positive_float, positive_int
 
 NAME = "eval"
 HELP = "localise event queries against a reference set: Recall@N (both conventions), predictions, figures"
@@ -71,9 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _fail(message: str, code: int = 1) -> int:
-    print(f"megaevent eval: error: {message}", file=sys.stderr)
-    return code
+_fail = failure("eval", 1)
 
 
 def _dataset_pairs(args: argparse.Namespace, data: Path) -> List[Tuple[str, Any, Any]]:

@@ -17,6 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ._args import failure
+
 NAME = "export"
 HELP = "write a training checkpoint as a model folder (model.safetensors + config.json) for megaevent eval"
 
@@ -28,9 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", metavar="MODEL", help="output folder")
 
 
-def _fail(message: str, code: int = 2) -> int:
-    print(f"megaevent export: error: {message}", file=sys.stderr)
-    return code
+_fail = failure("export", 2)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import List
 
-from ._args import count, positive_int
+from ._args import count, failure, positive_int
 
 NAME = "latency"
 HELP = "descriptor-to-match latency per query: read / render / tensor / encode / match (median of distinct windows)"
@@ -65,9 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _fail(message: str, code: int = 2) -> int:
-    print(f"megaevent latency: {message}", file=sys.stderr)
-    return code
+_fail = failure("latency", 2)
 
 
 def run(args: argparse.Namespace) -> int:

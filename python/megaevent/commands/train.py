@@ -21,7 +21,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._args import count
+from ._args import count, failure
 
 NAME = "train"
 HELP = "train the MegaEvent network (multi-similarity, P x K per stream) on event-frame or RGB place streams"
@@ -47,9 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--print-config", action="store_true", help="print the resolved config (YAML) and exit")
 
 
-def _fail(message: str, code: int = 2) -> int:
-    print(f"megaevent train: error: {message}", file=sys.stderr)
-    return code
+_fail = failure("train", 2)
 
 
 def run(args: argparse.Namespace) -> int:
