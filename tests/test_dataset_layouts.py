@@ -544,7 +544,7 @@ def test_frames_help_names_the_layouts_and_selections_in_a_subprocess(tmp_path: 
 
 
 def test_zip_members_are_spooled_once_while_read_and_within_the_budget(tmp_path: Path, monkeypatch):
-    from megaevent.io import sources
+    from megaevent.io import zipped as sources
 
     raws = {}
     with zipfile.ZipFile(tmp_path / "data.zip", "w", zipfile.ZIP_DEFLATED) as z:

@@ -103,7 +103,7 @@ SAMPLE_BAG = "rosbag_event_camera_msgs/event_camera_py_test_events_1.bag"
 CHILD = r"""
 import signal, sys, time
 from megaevent.io import open_recording
-from megaevent.io import sources
+from megaevent.io import rosbag as sources
 
 bag, stall, handler = sys.argv[1], sys.argv[2] == "stall", sys.argv[3]
 if handler == "exit":

@@ -293,7 +293,7 @@ def _no_window(src: Path, args: argparse.Namespace, rng: Optional[Tuple[int, int
 def _events_after(ws, rows: np.ndarray) -> int:  # type: ignore[no-untyped-def]
     """Events (before hot-pixel filtering) of the set's recordings at or after the end of each
     one's last window among ``rows``: all of a recording without one. Read span by span."""
-    from ..io.sources import _END
+    from ..io.base import _END
 
     total = 0
     for r, ref in enumerate(ws.recordings):

@@ -73,7 +73,7 @@ class RecordingRef:
 
     def open(self, **overrides: Any) -> EventRecording:
         if self.member is not None:
-            from ..io.sources import open_zip_member
+            from ..io.zipped import open_zip_member
 
             return open_zip_member(self.path, self.member, self.sensor_size, name=self.name, **{**self.options, **overrides})
         return EventRecording(self.path, self.sensor_size, name=self.name, **{**self.options, **overrides})

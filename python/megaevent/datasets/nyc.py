@@ -6,7 +6,7 @@ Layouts read: session folders ``sensor_data_<date-time>/`` anywhere below the ro
 ``%Y-%m-%d_%H-%M-%S_%f`` in the recording laptop's local wall-clock time) and
 ``data_<date-time>.zip`` holding ``data_<date-time>/event_<date-time>.raw`` (EVT 3.0, a new file
 every 10 minutes), read from inside the archive (spooled one file at a time to a temporary file
-that is removed as soon as it is open: :func:`megaevent.io.sources.open_zip_member`) or, where
+that is removed as soon as it is open: :func:`megaevent.io.zipped.open_zip_member`) or, where
 extracted, as ``data_<date-time>.raw`` / ``event_<date-time>.raw`` files. Event-LAB's split
 layout, the recordings in ``raw/<session>/events/`` and the GPS in
 ``hub/NYC-Event-VPR_raw_data/<session>/``, is read too: folders of one session name are one

@@ -19,9 +19,9 @@ import numpy as np
 
 from .. import _core
 from ..events import EVENT_DTYPE
+from .base import _END, _START, Source
 from .errors import RecordingError, TruncatedFileError
 from .headers import RawHeader
-from .sources import _END, _START, Source
 
 _PREADV = hasattr(os, "preadv")
 

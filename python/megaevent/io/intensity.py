@@ -77,7 +77,7 @@ class IntensityVideo:
                 raise UnsupportedFormatError(self.path, f"topic {topic!r} is not a {IMAGE_TYPE} topic of this bag; its image topics: {images}")
             self.topic = topic
         elif magic.startswith(b"#!AER-DAT4"):
-            from .sources import open_aedat4
+            from .aedat import open_aedat4
 
             self.format = "aedat4"
             self._source = open_aedat4(self.path)  # eventcv's reader, which also decodes the frame stream

@@ -25,9 +25,11 @@ from .. import frames as _frames
 from .._columns import event_spec
 from .._numbers import integer as _integer
 from ..events import EVENT_DTYPE
+from .arrays import ArraySource
+from .base import _END, _START, Source, compact
 from .errors import PASS_SENSOR_SIZE, SensorSizeError, UnsortedEventsError
 from .headers import SensorSize
-from .sources import _END, _START, ArraySource, Source, compact, open_source
+from .sources import open_source
 
 PathLike = Union[str, Path]
 #: Notes on what was assumed (a RAW plugin's sensor size); with no logging set up they go to stderr.
@@ -113,7 +115,7 @@ class EventRecording:
                  time_unit: Optional[str] = None, topic: Optional[str] = None, hdf5_layout: Optional[str] = None,
                  name: Optional[str] = None, _check_array_order: bool = True, _source: Optional[Any] = None) -> None:
         given = None if sensor_size is None else _sensor(sensor_size)
-        if _source is not None:  # a source opened elsewhere (a zip member's, see sources.open_zip_member)
+        if _source is not None:  # a source opened elsewhere (a zip member's, see zipped.open_zip_member)
             self.source = _source
         elif isinstance(path, np.ndarray):
             self.source: Source = ArraySource(path)
