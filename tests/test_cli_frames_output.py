@@ -149,29 +149,55 @@ def test_overwrite_replaces_the_previous_export_and_keeps_unrelated_files(tmp_pa
     assert manifest["window_ms"] == 50.0 and manifest["sets"][ncars.stem]["frames"] == 1
 
 
-def test_failed_rerun_leaves_no_manifest_and_a_journal_that_overwrite_cleans_up(tmp_path: Path, ncars: Path, monkeypatch, capsys):
-    import megaevent.png as png
-
-    out = tmp_path / "o"
-    folder = out / ncars.stem
-    assert main(frames_cmd(ncars, out, "--window-ms", "20")) == 0  # 4 frames
+def _failing_after(png, n: int):  # type: ignore[no-untyped-def]
     real, calls = png.write_atomic, []
 
     def failing(path, data):  # type: ignore[no-untyped-def]
         calls.append(path)
-        if len(calls) > 6:
+        if len(calls) > n:
             raise OSError(28, "No space left on device")
         real(path, data)
 
-    monkeypatch.setattr(png, "write_atomic", failing)
-    assert main(frames_cmd(ncars, out, "--window-ms", "10", "--overwrite")) == 1
+    return failing
+
+
+def test_failed_run_leaves_no_manifest_and_a_journal_that_overwrite_cleans_up(tmp_path: Path, ncars: Path, monkeypatch, capsys):
+    import megaevent.png as png
+
+    out = tmp_path / "o"
+    folder = out / ncars.stem
+    real = png.write_atomic
+    monkeypatch.setattr(png, "write_atomic", _failing_after(png, 6))
+    assert main(frames_cmd(ncars, out, "--window-ms", "10")) == 1
     assert "No space left on device" in capsys.readouterr().err
-    # the old export is gone, the new one is visibly incomplete: no manifest, no frames.csv
+    # visibly incomplete: no manifest, no frames.csv, a journal listing the frames written
     assert not (out / "manifest.json").exists() and not (folder / "frames.csv").exists()
     assert sorted(p.name for p in folder.glob("*.png")) == [f"{k:06d}.png" for k in range(6)]
     assert set(range(6)) <= set(csv_frames(folder / "frames.csv.part"))
     monkeypatch.setattr(png, "write_atomic", real)
     assert main(frames_cmd(ncars, out)) == 2  # an interrupted export counts as an export
+    assert main(frames_cmd(ncars, out, "--overwrite")) == 0
+    assert sorted(p.name for p in folder.iterdir()) == ["000000.png", "frames.csv"]
+    assert json.loads((out / "manifest.json").read_text())["sets"][ncars.stem]["frames"] == 1
+
+
+def test_failed_overwrite_leaves_the_old_export_as_it_was(tmp_path: Path, ncars: Path, monkeypatch, capsys):
+    import megaevent.png as png
+
+    out = tmp_path / "o"
+    folder = out / ncars.stem
+    assert main(frames_cmd(ncars, out, "--window-ms", "20")) == 0  # 4 frames
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real = png.write_atomic
+    monkeypatch.setattr(png, "write_atomic", _failing_after(png, 6))
+    assert main(frames_cmd(ncars, out, "--window-ms", "10", "--overwrite")) == 1
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and f"the export in {out} is as it was" in err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before  # the new one's files are gone too
+    assert csv_frames(folder / "frames.csv") == [0, 1, 2, 3]
+    assert json.loads((out / "manifest.json").read_text())["window_ms"] == 20.0
+    monkeypatch.setattr(png, "write_atomic", real)
+    assert main(frames_cmd(ncars, out)) == 2
     assert main(frames_cmd(ncars, out, "--overwrite")) == 0
     assert sorted(p.name for p in folder.iterdir()) == ["000000.png", "frames.csv"]
     assert json.loads((out / "manifest.json").read_text())["sets"][ncars.stem]["frames"] == 1

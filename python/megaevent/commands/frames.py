@@ -10,31 +10,18 @@ are in its ``--help`` (:func:`_epilog`).
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import json
 import logging
-import os
 import sys
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .. import _lock
+from ..frame_export import CHANNELS, FRAME_EXTS, ExportFailed, ExportRefused, check_out, export
 from ._args import positive_float, positive_int
 
 NAME = "frames"
 HELP = "export 50 ms event frames (PNG or .npz) with positions from a recording or a dataset folder"
-CSV_NAME, PART_NAME, MANIFEST_NAME = "frames.csv", "frames.csv.part", "manifest.json"
-# Held (flock) by the run writing into OUT, removed when it ends: one run per OUT at a time.
-LOCK_NAME = ".megaevent-frames.lock"
-FRAME_EXTS = ("png", "npz")
-#: What each channel of a multi-channel representation holds, left to right in its PNG preview.
-CHANNELS = {"histogram": "ON | OFF counts, 0 black, the --percentile of the non-zero counts white",
-            "timesurface": "10 time surfaces, OFF first, 0 black, 1 white",
-            "voxel": "the --bins time bins, 0 mid-grey, + brighter, - darker",
-            "exp_timesurface": "ON | OFF, 0 black, 1 white"}
 EXIT_STATUS = ("Exit status: 0 the export is complete; 1 the input could not be exported (a file that cannot be read "
                "or needs --sensor-size or --time-unit, a wrong sensor size, a failed write); 2 bad arguments or paths (a "
                "missing input, an OUT that is no folder or holds an export, an unknown set, an input that gives no window "
@@ -62,15 +49,18 @@ def _epilog() -> str:
     import textwrap
 
     def para(text: str) -> str:
-        return textwrap.fill(text, 100)
+        return textwrap.fill(text, 100, break_on_hyphens=False)  # paths stay whole
 
     return "\n\n".join([
         para("Writes OUT/<set>/<frame>.png (or .npz), OUT/<set>/frames.csv (frame, recording, t_start, t_end in µs, "
              "events, easting, northing: UTM metres at the --convention time, empty where no GPS covers the window) "
              "and, last, OUT/manifest.json: an OUT with a manifest holds a complete export. An OUT that already holds "
              "an export (manifest.json, or a set folder with frames.csv or an interrupted run's frames.csv.part) is "
-             "refused unless --overwrite is given; --overwrite first deletes that export (the frame files its "
-             "frames.csv/frames.csv.part list, those CSVs and the manifest) and never touches other files in OUT. A run "
+             "refused unless --overwrite is given. --overwrite writes the new export beside the old one, in "
+             "OUT/.megaevent-frames.new, and only once it is complete replaces the old one: deletes its frame files (those "
+             "its frames.csv/frames.csv.part list), those CSVs and its manifest, and moves the new one in; it never touches "
+             "other files in OUT. Until then the old export stays as it was: a run that fails or is interrupted leaves it "
+             "(and the disk needs room for both), and a replacement cut short is finished by the next run into OUT. A run "
              "that fails before writing a frame leaves nothing behind. One run writes into an OUT at a time: it holds "
              "a lock (OUT/.megaevent-frames.lock, removed at the end) and a second run into the same OUT fails at once "
              "with exit status 2, naming the first one's pid."),
@@ -86,10 +76,6 @@ def _epilog() -> str:
     ])
 
 
-
-
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..datasets import ADAPTERS
     from ..frames import REPRESENTATIONS
@@ -99,7 +85,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="RECORDING_OR_DATASET", help="an event file (see Input formats), or a dataset folder")
     p.add_argument("out", metavar="OUT", help="output folder")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace an export already in OUT: delete the frame files its frames.csv lists, its CSVs and manifest first")
+                   help="replace an export already in OUT: the new one is written beside it and, once complete, takes the "
+                        "place of the frame files its frames.csv lists, its CSVs and manifest")
     p.add_argument("--representation", "-r", default="accumulate", choices=REPRESENTATIONS, help="frame representation (default: %(default)s)")
     p.add_argument("--format", "-f", default="png", choices=list(FRAME_EXTS), help="frame file format (default: %(default)s)")
     p.add_argument("--window-ms", type=positive_float, default=50.0, help="window length in ms (default: %(default)s)")
@@ -142,102 +129,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-window-ms", type=float, default=30.0, help="timesurface: the longest of its windows in ms (default: %(default)s)")
     p.add_argument("--tau-us", type=float, default=5_000.0, help="exp_timesurface: decay time in µs (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on a terminal only)")
-
-
-def preview(frame: np.ndarray, representation: str, percentile: float = 99.0) -> np.ndarray:
-    """A uint8 image of any frame: RGB frames as they are, channels side by side otherwise
-    (scaled as :data:`CHANNELS` says)."""
-    if frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3:
-        return frame
-    chans = frame.astype(np.float64)
-    if representation == "voxel":
-        scale = float(np.abs(chans).max()) or 1.0
-        img = 127.5 + 127.5 * chans / scale
-    elif representation == "histogram":
-        active = chans[chans > 0]
-        img = 255.0 * chans / (float(np.percentile(active, percentile)) if len(active) else 1.0)
-    else:
-        img = 255.0 * np.clip(chans, 0, 1)
-    return np.ascontiguousarray(np.concatenate(list(img), axis=1).clip(0, 255).astype(np.uint8))
-
-
-def _cell(v: float) -> str:
-    return "" if not np.isfinite(v) else f"{v:.3f}"
-
-
-def _frame_numbers(path: Path) -> List[int]:
-    """The ``frame`` column of a frames.csv (or of the journal ``frames.csv.part``); rows
-    that are not a frame number (the header, a torn last line) are skipped."""
-    out: List[int] = []
-    with open(path, newline="") as f:
-        for rec in csv.reader(f):
-            if rec and rec[0].isdigit():
-                out.append(int(rec[0]))
-    return out
-
-
-def _previous_export(out: Path) -> Tuple[Optional[Path], Optional[str], Dict[str, List[Path]]]:
-    """The export already in ``out``: its manifest (or None), the frame format the manifest
-    names (or None) and, per set folder, the CSVs
-    (``frames.csv``, ``frames.csv.part``) that list its frames. Set folders are the manifest's
-    sets plus any direct subfolder holding one of those CSVs; names that are not a plain folder
-    name are ignored, so a manifest cannot point outside ``out``."""
-    manifest = out / MANIFEST_NAME
-    names = set()
-    fmt = None
-    if manifest.is_file():
-        try:
-            data = json.loads(manifest.read_text())
-            names.update(k for k in (data.get("sets") or {}) if isinstance(k, str))
-            fmt = data.get("format")
-        except (OSError, ValueError, AttributeError):
-            pass
-    if out.is_dir():
-        names.update(d.name for d in out.iterdir() if d.is_dir() and ((d / CSV_NAME).is_file() or (d / PART_NAME).is_file()))
-    sets: Dict[str, List[Path]] = {}
-    for name in sorted(names):
-        if not name or name in (".", "..") or "/" in name or os.sep in name or (os.altsep and os.altsep in name):
-            continue
-        folder = out / name
-        if folder.is_symlink() or folder.resolve().parent != out.resolve():  # a link may lead to another export
-            continue
-        csvs = [out / name / f for f in (CSV_NAME, PART_NAME) if (out / name / f).is_file()]
-        if csvs:
-            sets[name] = csvs
-    return (manifest if manifest.is_file() else None), (fmt if isinstance(fmt, str) else None), sets
-
-
-def _remove_previous_export(out: Path) -> int:
-    """Deletes the export in ``out``: the manifest first (so a half-removed export never looks
-    complete), then per set the frame files the CSVs list (``NNNNNN.png``/``.npz``, in the
-    manifest's format where it names one, and temporaries ``write_atomic`` left for them), then
-    the CSVs. Returns the number of frame files removed."""
-    manifest, fmt, sets = _previous_export(out)
-    exts = (fmt,) if fmt in FRAME_EXTS else FRAME_EXTS
-    if manifest is not None:
-        manifest.unlink()
-    removed = 0
-    for name, csvs in sets.items():
-        folder = out / name
-        numbers = sorted({n for c in csvs for n in _frame_numbers(c)})
-        for n in numbers:
-            for ext in exts:
-                f = folder / f"{n:06d}.{ext}"
-                if f.is_file() and not f.is_symlink():
-                    f.unlink()
-                    removed += 1
-                for tmp in folder.glob(f".{n:06d}.{ext}.*.part"):
-                    if tmp.is_file() and not tmp.is_symlink():
-                        tmp.unlink()
-        for c in csvs:
-            c.unlink(missing_ok=True)
-        for tmp in folder.glob(f".{CSV_NAME}.*.part"):
-            if tmp.is_file() and not tmp.is_symlink():
-                tmp.unlink()
-    for tmp in out.glob(f".{MANIFEST_NAME}.*.part"):
-        if tmp.is_file() and not tmp.is_symlink():
-            tmp.unlink()
-    return removed
 
 
 class _BadArgument(Exception):
@@ -290,27 +181,6 @@ def _no_window(src: Path, args: argparse.Namespace, rng: Optional[Tuple[int, int
             f"pass --keep-partial to export that partial window, or a --window-ms of at most {span_ms:.3g}")
 
 
-def _events_after(ws, rows: np.ndarray) -> int:  # type: ignore[no-untyped-def]
-    """Events (before hot-pixel filtering) of the set's recordings at or after the end of each
-    one's last window among ``rows``: all of a recording without one. Read span by span."""
-    from ..io.base import _END
-
-    total = 0
-    for r, ref in enumerate(ws.recordings):
-        mine = rows[ws.recording[rows] == r]
-        with ref.open() as rec:
-            rng = rec.time_range()
-            if rng is None:
-                continue
-            first, last = rng
-            t = first if not len(mine) else max(first, int(ws.t_end[mine].max()))
-            step = max(1, int((last - first + 1) * 4_000_000 / max(1, rec.n_events or 1)))  # ~4 M events a read
-            while t <= last:
-                total += len(rec.source.read(t, min(t + step, _END)))
-                t += step
-    return total
-
-
 def _cli_words(message: str) -> str:
     """A library message with its remedies named as this command's options."""
     from ..io.errors import PASS_SENSOR_SIZE, PASS_TIME_UNIT
@@ -318,18 +188,15 @@ def _cli_words(message: str) -> str:
     return message.replace(PASS_SENSOR_SIZE, "pass --sensor-size W H").replace(PASS_TIME_UNIT, "pass --time-unit s, ms, us or ns")
 
 
+def _note(text: str) -> None:
+    print(f"megaevent frames: note: {text}", file=sys.stderr)
+
+
 class _Notes(logging.Handler):
     """The library's warnings (a sensor size assumed from a RAW plugin), as notes of this command on stderr."""
 
     def emit(self, record: logging.LogRecord) -> None:
-        print(f"megaevent frames: note: {_cli_words(record.getMessage())}", file=sys.stderr)
-
-
-def _out_error(out: Path, exc: OSError) -> int:
-    reason = "exists and is not a directory" if isinstance(exc, FileExistsError) and out.exists() and not out.is_dir() \
-        else (exc.strerror or str(exc))
-    print(f"megaevent frames: error: {out}: {reason}", file=sys.stderr)
-    return 2
+        _note(_cli_words(record.getMessage()))
 
 
 def _error(message: str, code: int) -> int:
@@ -378,17 +245,12 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         return _error(str(exc), 2)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        return _error(f"{out}: exists and is not a directory", 2)
     try:
-        manifest_path, _, old_sets = _previous_export(out)
-    except OSError as exc:
-        return _out_error(out, exc)
-    if (manifest_path is not None or old_sets) and not args.overwrite:
-        found = [MANIFEST_NAME] if manifest_path is not None else []
-        found += [f"{name}/{c.name}" for name, csvs in old_sets.items() for c in csvs]
-        shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
-        return _error(f"{out}: already holds a frames export ({shown}); pass --overwrite to replace it, or choose another OUT", 2)
+        check_out(out, args.overwrite, _note)
+    except ExportRefused as exc:
+        return _error(str(exc), 2)
+    except ExportFailed as exc:  # a replacement left half moved that cannot be finished
+        return _error(str(exc), 1)
     rng = None
     try:
         if src.is_dir():
@@ -412,7 +274,7 @@ def _run(args: argparse.Namespace) -> int:
             try:
                 pairs = [(p.name, p.reference.name, p.query.name) for p in ds.pairs()]
             except ValueError as exc:  # splits without a reference/query pair: export them, pair nothing
-                print(f"megaevent frames: note: no reference/query pair: {exc}", file=sys.stderr)
+                _note(f"no reference/query pair: {exc}")
                 pairs = []
             size = ds.sensor_size
         else:
@@ -437,145 +299,23 @@ def _run(args: argparse.Namespace) -> int:
     if total == 0:  # before OUT is touched: nothing is written, nothing blocks the corrected rerun
         return _error(_no_window(src, args, rng, not src.is_dir()), 2)
     if args.format == "png" and args.representation in CHANNELS:
-        print(f"megaevent frames: note: {args.representation} PNGs are grey previews, channels side by side "
-              f"({CHANNELS[args.representation]}); --format npz keeps the values", file=sys.stderr)
-    made: List[Path] = []  # what this run created, in order: undone if it fails before writing a frame
-    if not out.exists():
-        made.append(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return _out_error(out, exc)
-    held = _lock.exclusive(out / LOCK_NAME)
-    try:
-        held.__enter__()
-    except _lock.Busy as exc:
-        _undo(made)
-        return _error(f"{out}: another megaevent frames run is writing into it (pid {exc.holder}); wait for it to finish, "
-                      "or choose another OUT", 2)
-    except OSError as exc:
-        _undo(made)
-        return _out_error(out, exc)
-    try:
-        return _export(args, src, out, sets, pairs, size, chosen_sets, counts, total, made)
-    finally:
-        held.__exit__(None, None, None)
-        if made and made[0] == out:  # a run that wrote nothing leaves no OUT behind (the lock file kept it)
-            _undo(made[:1])
-
-
-def _export(args, src, out, sets, pairs, size, chosen_sets, counts, total, made) -> int:  # type: ignore[no-untyped-def]
-    """Writes the export into ``out`` while this run holds its lock."""
-    from tqdm import tqdm
-
-    from ..png import encode_png, write_atomic
-
-    if not args.overwrite:
-        # Checked again under the lock: a run that held it may have finished an export since.
-        try:
-            manifest_path, _, old_sets = _previous_export(out)
-        except OSError as exc:
-            return _out_error(out, exc)
-        if manifest_path is not None or old_sets:
-            _undo(made[1:] if made and made[0] == out else made)
-            return _error(f"{out}: already holds a frames export (written by a run that finished meanwhile); pass --overwrite "
-                          "to replace it, or choose another OUT", 2)
-    if args.overwrite:
-        try:
-            _remove_previous_export(out)
-        except OSError as exc:
-            return _error(f"{out}: cannot remove the previous export: {exc}", 1)
-    render_kw = dict(percentile=args.percentile, bins=args.bins, max_window_ms=args.max_window_ms, tau_us=args.tau_us,
-                     batch_size=args.batch_size)
+        _note(f"{args.representation} PNGs are grey previews, channels side by side ({CHANNELS[args.representation]}); "
+              "--format npz keeps the values")
+    render = dict(percentile=args.percentile, bins=args.bins, max_window_ms=args.max_window_ms, tau_us=args.tau_us,
+                  batch_size=args.batch_size)
     if args.hot_pixels:
-        render_kw.update(hot_pixel_filter=True, hot_pixel_std=args.hot_pixel_std)
-    manifest: Dict[str, object] = {
-        "input": str(src), "representation": args.representation, "format": args.format, "window_ms": args.window_ms,
-        "stride_ms": args.stride_ms, "keep_partial": bool(args.keep_partial), "convention": args.convention,
-        "sensor_size": list(size) if size else None, "hot_pixel_filter": bool(args.hot_pixels),
-        "pairs": [dict(name=n, reference=r, query=q) for n, r, q in pairs], "sets": {},
-    }
-    header = ["frame", "recording", "t_start", "t_end", "events", "easting", "northing"]
-    written = 0  # frame files
+        render.update(hot_pixel_filter=True, hot_pixel_std=args.hot_pixel_std)
+    head = {"input": str(src), "representation": args.representation, "format": args.format, "window_ms": args.window_ms,
+            "stride_ms": args.stride_ms, "keep_partial": bool(args.keep_partial), "convention": args.convention,
+            "sensor_size": list(size) if size else None, "hot_pixel_filter": bool(args.hot_pixels),
+            "pairs": [dict(name=n, reference=r, query=q) for n, r, q in pairs]}
     try:
-        with tqdm(total=total, unit="frame", disable=args.no_progress or not sys.stderr.isatty(), file=sys.stderr) as bar:
-            for sname in chosen_sets:
-                ws = sets[sname]
-                folder = out / sname
-                if not folder.exists():
-                    made.append(folder)
-                folder.mkdir(parents=True, exist_ok=True)
-                names = ws.recording_names()
-                n_rows = counts[sname]
-                rows_out: List[List[str]] = []
-                # frames.csv.part is a journal: a batch's rows are flushed to it before its frame
-                # files are written, so it lists every frame file an interrupted run may have left
-                # (which --overwrite then removes). frames.csv, sorted, replaces it at the end.
-                made.append(folder / PART_NAME)
-                with open(folder / PART_NAME, "w", newline="") as fcsv:
-                    w = csv.writer(fcsv)
-                    w.writerow(header)
-                    fcsv.flush()
-                    for batch, rows in ws.iter_frames(args.representation, limit=n_rows, **render_kw):
-                        batch_rows = [[str(row), str(names[row]), str(int(batch.t_start[k])), str(int(batch.t_end[k])),
-                                       str(int(batch.n_events[k])), _cell(ws.easting[row]), _cell(ws.northing[row])]
-                                      for k, row in enumerate(rows)]
-                        w.writerows(batch_rows)
-                        fcsv.flush()
-                        for k, row in enumerate(rows):
-                            frame = batch.frames[k]
-                            if args.format == "png":
-                                write_atomic(folder / f"{row:06d}.png", encode_png(preview(frame, args.representation, args.percentile)))
-                            else:
-                                buf = io.BytesIO()
-                                np.savez(buf, frame=frame, t_start=batch.t_start[k], t_end=batch.t_end[k], events=batch.n_events[k])
-                                write_atomic(folder / f"{row:06d}.npz", buf.getvalue())
-                            written += 1
-                        rows_out.extend(batch_rows)
-                        bar.update(len(rows))
-                rows_out.sort(key=lambda r: int(r[0]))
-                text = io.StringIO(newline="")
-                cw = csv.writer(text)
-                cw.writerow(header)
-                cw.writerows(rows_out)
-                made.append(folder / CSV_NAME)
-                write_atomic(folder / CSV_NAME, text.getvalue().encode())
-                (folder / PART_NAME).unlink()
-                # Events in no frame: after the last window (a dropped partial window, windows without
-                # GPS); not counted for a --limit export, which stops early on purpose.
-                after = None if n_rows < len(ws) else _events_after(ws, np.arange(n_rows))
-                if after:
-                    hint = "" if src.is_dir() or args.keep_partial else "; --keep-partial exports the partial window"
-                    print(f"megaevent frames: note: {after:,} event{'s' * (after > 1)} after the last window of {sname} in no frame{hint}",
-                          file=sys.stderr)
-                if not n_rows:
-                    print(f"megaevent frames: note: set {sname} has no window", file=sys.stderr)
-                manifest["sets"][sname] = {"frames": len(rows_out), "recordings": len(ws.recordings), "dropped_without_gps": ws.dropped,  # type: ignore[index]
-                                           "events_after_last_window": after,
-                                           "zone": str(ws.zone) if ws.zone else None, **{k: v for k, v in ws.meta.items() if np.isscalar(v)}}
-        # last: a complete manifest means a complete export
-        write_atomic(out / MANIFEST_NAME, json.dumps(manifest, indent=2).encode())
-    except BaseException as exc:
-        if not written:
-            _undo(made)
-        if isinstance(exc, OSError):  # disk full, file too large, read-only: say where, and what a rerun needs
-            rerun = "rerun to export" if not written else "the frames written are whole; rerun with --overwrite to redo the export"
-            return _error(f"{exc.filename or out}: cannot write: {exc.strerror or exc} ({rerun})", 1)
-        if isinstance(exc, ValueError):
-            return _error(str(exc), 1)
-        raise
+        written = export(out, sets, counts, representation=args.representation, fmt=args.format, render=render, manifest=head,
+                         overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty(),
+                         partial_hint=not src.is_dir() and not args.keep_partial, note=_note)
+    except ExportRefused as exc:
+        return _error(str(exc), 2)
+    except (ExportFailed, ValueError) as exc:
+        return _error(str(exc), 1)
     print(f"wrote {written} {args.representation} frames ({args.format}) in {len(chosen_sets)} set(s) to {out}/", file=sys.stderr)
     return 0
-
-
-def _undo(made: List[Path]) -> None:
-    """Removes what a run created (files, then folders left empty), newest first: a run that
-    wrote no frame leaves nothing that would block the next one."""
-    for path in reversed(made):
-        try:
-            if path.is_dir():
-                path.rmdir()  # only when empty
-            else:
-                path.unlink(missing_ok=True)
-        except OSError:
-            pass
