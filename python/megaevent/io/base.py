@@ -46,7 +46,6 @@ def to_us(t: np.ndarray, unit: str) -> np.ndarray:
     return t if k == 1_000 else (t // (1_000 // k) if k < 1_000 else t * (k // 1_000))
 
 
-
 def compact(events: np.ndarray) -> np.ndarray:
     """Any structured ``x, y, t, p`` array as :data:`megaevent.events.EVENT_DTYPE` (p 0/1)."""
     if events.dtype == EVENT_DTYPE:
@@ -55,7 +54,6 @@ def compact(events: np.ndarray) -> np.ndarray:
     out["x"], out["y"], out["t"] = events["x"], events["y"], events["t"]
     out["p"] = events["p"] > 0
     return out
-
 
 
 def structured(columns: Dict[str, np.ndarray]) -> np.ndarray:
