@@ -22,7 +22,7 @@ def local_ray():
 
 
 def test_ray_conversion_equals_the_local_one(tmp_path: Path, local_ray: None) -> None:
-    from megaevent.convert_ray import convert_ray
+    from megaevent.convert.ray import convert_ray
 
     src = tmp_path / "src"
     for i in range(10):
@@ -65,7 +65,7 @@ def test_no_ray_cluster_is_an_error_not_a_traceback(tmp_path: Path, monkeypatch:
 def test_workers_is_refused_before_ray_starts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # convert's own `workers` used to collide with the one convert_ray passes, after ray.init.
     from megaevent.convert import ConvertError
-    from megaevent.convert_ray import convert_ray
+    from megaevent.convert.ray import convert_ray
 
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", lambda **_: pytest.fail("Ray was started"))

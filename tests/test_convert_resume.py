@@ -14,7 +14,7 @@ from typing import Any, Dict, Iterable, Iterator, List, Tuple
 
 import pytest
 
-from megaevent import convert as conv
+from megaevent.convert import driver as conv
 from megaevent.cli import main
 from megaevent.convert import SETTINGS_FILE, ConvertError, Job, LocalRunner, Runner, Settings, convert
 from test_convert import jpeg, tree  # the sibling module's image and folder makers

@@ -244,7 +244,7 @@ def test_readme_names_the_sample_cache_folder_the_code_uses(tmp_path: Path, monk
 
 
 def test_convert_reports_a_short_run_in_ms_and_refuses_a_folder_without_images(tmp_path: Path, capsys):
-    from megaevent.convert import _duration
+    from megaevent.convert.summary import _duration
 
     assert (_duration(0.0123), _duration(0.0), _duration(12.34)) == ("12.3 ms", "0 ms", "12.3 s")
     (tmp_path / "src").mkdir()

@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         )
         common = dict(shard=args.shard, overwrite=args.overwrite, fsync=args.fsync, manifest=args.manifest, progress=False if args.no_progress else None)
         if args.ray is not None:
-            from ..convert_ray import convert_ray
+            from ..convert.ray import convert_ray
 
             summary = convert_ray(src, dst, settings, address=args.ray, cpus_per_task=args.ray_cpus_per_task, **common)
         else:

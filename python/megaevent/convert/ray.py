@@ -14,7 +14,11 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Tuple
 
 import numpy as np
 
-from .convert import BatchResult, ConvertError, Job, PathLike, Runner, Settings, Summary, convert
+from .driver import convert
+from .plan import Job
+from .runner import BatchResult, Runner
+from .settings import ConvertError, PathLike, Settings
+from .summary import Summary
 
 
 def _convert_chunk(sources: List[str], outputs: List[str], indices: List[int], options: Dict[str, Any], workers: int) -> BatchResult:
