@@ -94,7 +94,7 @@ def test_every_output_file_gets_the_mode_of_a_plain_open(tmp_path: Path, ncars: 
 
 @pytest.mark.skipif(os.name != "posix", reason="POSIX file modes")
 def test_write_atomic_and_demo_follow_the_umask(tmp_path: Path):
-    from megaevent.png import write_atomic
+    from megaevent._atomic import write_atomic
 
     old = os.umask(0o002)
     try:
@@ -150,7 +150,7 @@ def test_overwrite_replaces_the_previous_export_and_keeps_unrelated_files(tmp_pa
 
 
 def test_failed_rerun_leaves_no_manifest_and_a_journal_that_overwrite_cleans_up(tmp_path: Path, ncars: Path, monkeypatch, capsys):
-    import megaevent.png as png
+    import megaevent._atomic as png
 
     out = tmp_path / "o"
     folder = out / ncars.stem

@@ -20,7 +20,7 @@ from megaevent.cli import main  # noqa: E402
 from megaevent.eval.descriptors import checkpoint_sha256, describe, describe_frames  # noqa: E402
 from megaevent.eval.sets import FileSet, image_folder, open_set  # noqa: E402
 from megaevent.model import MegaEvent, SaladConfig, ViTConfig  # noqa: E402
-from megaevent.png import encode_png  # noqa: E402
+from megaevent._core import encode_png  # noqa: E402
 from megaevent.samples import scene, vpr_name  # noqa: E402
 
 torch.set_num_threads(2)

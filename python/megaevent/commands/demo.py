@@ -78,7 +78,8 @@ def _stream_only(args: argparse.Namespace) -> int:
     """Renders the moving-bar stream second by second, so memory stays bounded at any length."""
     from ..events import synthetic_stream
     from ..frames import render_table, windows
-    from ..png import encode_png, write_atomic
+    from .._atomic import write_atomic
+    from .._core import encode_png
 
     seconds, window_ms = args.seconds or 1.0, args.window_ms or 50.0
     representation = args.representation or "accumulate"
@@ -183,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as exc:
         return _fail(f"the demo trains a model: it needs the train extra ({exc.name} is missing): pip install 'megaevent[train]'", 2)
     from ..eval import figures, metrics
-    from ..png import write_atomic
+    from .._atomic import write_atomic
     from ..train import train
 
     train_places = args.train_places or 2 * args.places

@@ -468,7 +468,8 @@ def _export(args, src, out, sets, pairs, size, chosen_sets, counts, total, made)
     """Writes the export into ``out`` while this run holds its lock."""
     from tqdm import tqdm
 
-    from ..png import encode_png, write_atomic
+    from .._atomic import write_atomic
+    from .._core import encode_png
 
     if not args.overwrite:
         # Checked again under the lock: a run that held it may have finished an export since.

@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(format_table(reports))
     if args.json:
-        from ..png import write_atomic
+        from .._atomic import write_atomic
 
         doc = {"model": label, "checkpoint": args.checkpoint, "torch": torch.__version__,
                "reports": {x.device: x.to_dict() for x in reports}}

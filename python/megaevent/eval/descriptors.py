@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -27,8 +26,8 @@ import torch
 import torch.nn.functional as F
 from numpy.lib.format import open_memmap
 
+from .._atomic import atomic_path, write_atomic
 from ..model import MegaEvent, preprocess
-from ..png import write_atomic
 from .sets import FrameSet
 
 PathLike = Union[str, Path]
@@ -87,15 +86,10 @@ class DescriptorCache:
             return
         self.folder.mkdir(parents=True, exist_ok=True)
         for path, shape, dtype in ((self.desc_path, (self.n, self.dim), np.float32), (self.done_path, (self.n,), np.uint8)):
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-            try:
+            with atomic_path(path) as tmp:
                 arr = open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
                 arr.flush()
                 del arr
-                os.replace(tmp, path)
-            except BaseException:
-                tmp.unlink(missing_ok=True)  # a full-size array, else left behind by every failed run
-                raise
         write_atomic(self.folder / "about.json", (json.dumps({**self.about, "rows": self.n, "dim": self.dim}, indent=2) + "\n").encode())
 
     def open(self) -> Tuple[np.memmap, np.memmap]:

@@ -20,7 +20,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..png import write_atomic
+from .._atomic import write_atomic
 from ..retrieval import Index
 from . import figures, metrics
 from .sets import FrameSet, check_pair

@@ -9,13 +9,12 @@ returns the path.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
+from .._atomic import atomic_file
 from .metrics import CONVENTIONS, check_positions
 
 PathLike = Union[str, Path]
@@ -36,15 +35,8 @@ def _figure(width_in: float, height_in: float) -> Any:
 
 def _save(fig: Any, path: PathLike, **kwargs: Any) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", **kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    with atomic_file(path) as f:
+        fig.savefig(f, format="png", **kwargs)
     return path
 
 

@@ -23,6 +23,7 @@ from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 
+from .._atomic import atomic_file
 from .checks import DescriptorError, check_descriptors, check_shape, checked, release
 from .exact import exact_search, order
 
@@ -347,16 +348,9 @@ class Index:
                 source=self._source if isinstance(self._source, str) else None,
             )
         ).encode()
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with open(tmp, "wb") as f:
-                f.write(_MAGIC + struct.pack("<Q", len(header)) + header)
-                faiss.write_index(self._index, faiss.PyCallbackIOWriter(f.write))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_file(path, fsync=True) as f:
+            f.write(_MAGIC + struct.pack("<Q", len(header)) + header)
+            faiss.write_index(self._index, faiss.PyCallbackIOWriter(f.write))
 
     @classmethod
     def load(cls, path: Union[str, "os.PathLike[str]"]) -> "Index":

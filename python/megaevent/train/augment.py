@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from .. import _core
 from .._numbers import seeds
 from ..noise import PRESETS, inject_noise
-from ..png import write_atomic
+from .._atomic import write_atomic
 from .config import AugmentConfig
 from .streams import LoadError, Stream
 

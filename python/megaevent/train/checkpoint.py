@@ -10,15 +10,14 @@ temporary file in the same folder, so a crash never leaves half a ``latest.pt``.
 
 from __future__ import annotations
 
-import os
 import random
-import tempfile
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Union
 
 import numpy as np
 import torch
 
+from .._atomic import atomic_file
 from ..model import MegaEvent
 from .config import architecture
 
@@ -59,17 +58,8 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 def save(path: PathLike, state: Dict[str, Any]) -> Path:
     """``torch.save`` into a temporary file beside ``path``, then ``os.replace``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save({"format": FORMAT, "version": VERSION, **state}, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path, fsync=True) as fh:
+        torch.save({"format": FORMAT, "version": VERSION, **state}, fh)
     return path
 
 

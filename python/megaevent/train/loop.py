@@ -40,7 +40,7 @@ from torch import Tensor
 
 from ..model import MegaEvent
 from ..model.checkpoints import check_and_load, map_checkpoint, read_checkpoint
-from ..png import write_atomic
+from .._atomic import write_atomic
 from . import checkpoint as ckpt_io
 from .augment import Augment, dataset_stats
 from .batches import Batch, StepBatches, loader
