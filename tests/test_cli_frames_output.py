@@ -94,7 +94,7 @@ def test_every_output_file_gets_the_mode_of_a_plain_open(tmp_path: Path, ncars: 
 
 @pytest.mark.skipif(os.name != "posix", reason="POSIX file modes")
 def test_write_atomic_and_demo_follow_the_umask(tmp_path: Path):
-    from megaevent.png import write_atomic
+    from megaevent._atomic import write_atomic
 
     old = os.umask(0o002)
     try:
@@ -162,7 +162,7 @@ def _failing_after(png, n: int):  # type: ignore[no-untyped-def]
 
 
 def test_failed_run_leaves_no_manifest_and_a_journal_that_overwrite_cleans_up(tmp_path: Path, ncars: Path, monkeypatch, capsys):
-    import megaevent.png as png
+    import megaevent._atomic as png
 
     out = tmp_path / "o"
     folder = out / ncars.stem
@@ -182,7 +182,7 @@ def test_failed_run_leaves_no_manifest_and_a_journal_that_overwrite_cleans_up(tm
 
 
 def test_failed_overwrite_leaves_the_old_export_as_it_was(tmp_path: Path, ncars: Path, monkeypatch, capsys):
-    import megaevent.png as png
+    import megaevent._atomic as png
 
     out = tmp_path / "o"
     folder = out / ncars.stem

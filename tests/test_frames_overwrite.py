@@ -25,7 +25,7 @@ SENSOR = ["--sensor-size", "304", "240"]
 #: Runs ``megaevent frames ARGS...`` and sends itself SIGNAL at the Nth write of a frame file.
 KILL_AT_WRITE = r"""
 import os, sys
-import megaevent.png as png
+import megaevent._atomic as png
 from megaevent.cli import main
 
 sig, n = int(sys.argv[1]), int(sys.argv[2])

@@ -371,7 +371,8 @@ class _Run:
         """Writes the sets and, last, the manifest into ``root``."""
         from tqdm import tqdm
 
-        from .png import encode_png, write_atomic
+        from ._atomic import write_atomic
+        from ._core import encode_png
 
         manifest: Dict[str, Any] = {**self.head, "sets": {}}
         with tqdm(total=sum(self.counts.values()), unit="frame", disable=not self.progress, file=sys.stderr) as bar:
