@@ -15,9 +15,9 @@ pub enum Level {
     /// fdeflate's PNG-tuned fast mode with the `Up` filter: several times zlib's speed, files a
     /// little larger.
     Fast,
-    /// zlib level 6, adaptive filters.
+    /// zlib level 6, rows unfiltered.
     Default,
-    /// zlib level 9, adaptive filters.
+    /// zlib level 9, rows unfiltered.
     Best,
 }
 
@@ -66,8 +66,16 @@ pub fn encode_png(pixels: Pixels, width: usize, height: usize, channels: usize, 
             // adaptive filtering at a fraction of the cost.
             enc.set_filter(png::Filter::Up);
         }
-        Level::Default => enc.set_compression(png::Compression::Balanced),
-        Level::Best => enc.set_compression(png::Compression::High),
+        // Unfiltered rows: on event frames the adaptive filters give files half as large again,
+        // and no faster (`benches/NOTES.md`).
+        Level::Default => {
+            enc.set_compression(png::Compression::Balanced);
+            enc.set_filter(png::Filter::NoFilter);
+        }
+        Level::Best => {
+            enc.set_compression(png::Compression::High);
+            enc.set_filter(png::Filter::NoFilter);
+        }
     }
     let mut writer = enc.write_header().map_err(fail)?;
     match pixels {
