@@ -46,15 +46,43 @@ def _convert(src: Path, dst: Path, *extra: str) -> subprocess.Popen:
     return _cli("convert", str(src), str(dst), "--size", "1024", "--workers", "1", "--no-progress", *extra)
 
 
+def _holder(path: Path, procs: List[subprocess.Popen]) -> subprocess.Popen:
+    """Whichever of ``procs`` first holds the lock at ``path``."""
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            pid = int(path.read_text().split(" ", 1)[0])
+            return next(p for p in procs if p.pid == pid)
+        except (FileNotFoundError, ValueError, StopIteration):
+            pass
+        assert time.monotonic() < deadline, f"{path} never held by {[p.pid for p in procs]}"
+        time.sleep(0.002)
+
+
 def test_two_converts_started_together_one_runs_the_other_is_refused_naming_its_pid(slow_src: Path, tmp_path: Path) -> None:
-    dst = tmp_path / "out"
-    procs = [_convert(slow_src, dst), _convert(slow_src, dst)]
-    results = [(p.pid, *p.communicate(timeout=300), p.returncode) for p in procs]
-    codes = sorted(r[3] for r in results)
-    assert codes == [0, 2], results
-    (winner,) = [r for r in results if r[3] == 0]
-    (loser,) = [r for r in results if r[3] == 2]
-    assert f"another megaevent convert is running into this destination (pid {winner[0]} on " in loser[2], loser[2]
+    # Whichever takes the lock is stopped while it holds it, so the other surely meets it however
+    # the machine schedules the two; a trial where the winner had already finished before the
+    # other started (a loaded machine can serialise them) proves nothing and is run again.
+    for trial in range(5):
+        dst = tmp_path / f"out{trial}"
+        procs = [_convert(slow_src, dst), _convert(slow_src, dst)]
+        winner = _holder(lock_path(dst), procs)
+        winner.send_signal(signal.SIGSTOP)
+        finished_first = winner.poll() is not None
+        (loser,) = [p for p in procs if p is not winner]
+        try:
+            _out, lost = loser.communicate(timeout=120)
+        finally:
+            winner.send_signal(signal.SIGCONT)
+        _out, won = winner.communicate(timeout=300)
+        assert winner.returncode == 0, won
+        if finished_first:
+            continue
+        assert loser.returncode == 2, lost
+        assert f"another megaevent convert is running into this destination (pid {winner.pid} on " in lost, lost
+        break
+    else:
+        pytest.skip("in five trials the first run always finished before the second started")
     # Nothing of the refused run is in the destination: every output once, one record each.
     assert len(outputs(dst)) == 30 and not temps(dst) and not lock_path(dst).exists()
     records = manifest(dst / "manifest.jsonl")
