@@ -70,7 +70,8 @@ impl Options {
             representation.validate()?;
             if representation.dtype() != FrameDtype::U8 {
                 return Err(Error::invalid(format!(
-                    "PNG output needs an RGB frame (accumulate or countmask), not {representation:?}; write npz event streams instead"
+                    "PNG output renders accumulate or countmask frames, not '{}'; write npz event streams instead",
+                    representation.name()
                 )));
             }
         }

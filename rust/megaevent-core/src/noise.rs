@@ -27,6 +27,8 @@ impl NoiseParams {
     pub const PAPER: NoiseParams = NoiseParams { gain: (0.7, 1.4), dropout: (0.0, 0.05), spurious: (0.0, 0.02) };
     /// The released training recipe (v8): dropout U(0, 0.8).
     pub const V8: NoiseParams = NoiseParams { gain: (0.7, 1.4), dropout: (0.0, 0.8), spurious: (0.0, 0.02) };
+    /// The presets by their names in `megaevent.noise.PRESETS`; the first is the default.
+    pub const PRESETS: [(&'static str, NoiseParams); 2] = [("paper", NoiseParams::PAPER), ("v8", NoiseParams::V8)];
 
     pub fn validate(&self) -> Result<()> {
         let ok = |(lo, hi): (f64, f64), max: f64| lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= max;

@@ -11,6 +11,10 @@ use crate::error::{Error, Result};
 /// Events read per dispatch; small enough to stay in L1.
 pub const CHUNK: usize = 1024;
 
+/// Bytes of one event record as megaevent stores them: x u16, y u16, t i64, p i8 (little-endian,
+/// packed), `megaevent.events.EVENT_DTYPE`.
+pub const RECORD_BYTES: usize = 13;
+
 /// Storage type of one field (native byte order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Dtype {

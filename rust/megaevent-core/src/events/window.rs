@@ -5,8 +5,8 @@
 //! *complete* when its end does not pass `stop`; the trailing partial window is dropped unless
 //! `keep_partial` is set, so every emitted window spans the same time.
 
-use crate::events::column::Column;
 use crate::error::{Error, Result};
+use crate::events::column::Column;
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug)]
@@ -21,6 +21,16 @@ pub struct WindowSpec {
 impl WindowSpec {
     pub fn new(duration_us: i64) -> Self {
         WindowSpec { duration_us, stride_us: duration_us, start_us: None, stop_us: None, keep_partial: false }
+    }
+
+    fn check(&self) -> Result<()> {
+        if self.duration_us <= 0 || self.stride_us <= 0 {
+            return Err(Error::invalid(format!(
+                "window duration and stride must be positive, got {} and {} µs",
+                self.duration_us, self.stride_us
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -87,53 +97,84 @@ fn lower_bound(t: &Column, value: i64, lo: usize) -> usize {
     lo
 }
 
+/// Where the windows lie, before any event is searched: window `k` spans
+/// `[start + k * stride, start + k * stride + duration)`, its end saturated at `i64::MAX`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Plan {
+    start: i128,
+    stride: i128,
+    duration: i128,
+    count: usize,
+}
+
+impl Plan {
+    /// The windows of a stream whose timestamps run from `range.0` to `range.1` (`None`: a
+    /// stream without events, which has windows only when `start_us` and `stop_us` are both given).
+    pub fn new(range: Option<(i64, i64)>, spec: WindowSpec) -> Result<Plan> {
+        spec.check()?;
+        let (duration, stride) = (spec.duration_us as i128, spec.stride_us as i128);
+        let (start, stop) = match (range, spec.start_us, spec.stop_us) {
+            (_, Some(a), Some(b)) => (a, b),
+            (None, _, _) => return Ok(Plan { start: 0, stride, duration, count: 0 }),
+            (Some((first, last)), a, b) => (a.unwrap_or(first), b.unwrap_or_else(|| last.saturating_add(1))),
+        };
+        // Counted in i128 before any window is made: timestamps near the ends of i64 must not wrap,
+        // and a corrupt timestamp that stretches the stream must be an error, not an endless loop
+        // or an allocation that aborts the process.
+        let (start, stop) = (start as i128, stop as i128);
+        let count = if spec.keep_partial {
+            ((stop - start).max(0) + stride - 1) / stride
+        } else if stop - start >= duration {
+            (stop - start - duration) / stride + 1
+        } else {
+            0
+        };
+        // A fixed bound rather than the allocator's verdict: with overcommit a list of many GB is
+        // granted and then filled, so a corrupt timestamp would take the machine's memory.
+        match usize::try_from(count) {
+            Ok(n) if n <= MAX_WINDOWS => Ok(Plan { start, stride, duration, count: n }),
+            _ => Err(Error::invalid(format!(
+                "{count} windows of {duration} µs every {stride} µs over [{start}, {stop}) do not fit in memory: one call lists at most \
+                 {MAX_WINDOWS} (is a timestamp corrupt? a longer stride or a start/stop range gives fewer)"
+            ))),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// `(t_start, t_end)` of window `k < len()`; `t_start` fits i64, a partial window's end
+    /// saturates.
+    pub fn times(&self, k: usize) -> (i64, i64) {
+        let t_start = self.start + k as i128 * self.stride;
+        (t_start as i64, (t_start + self.duration).min(i64::MAX as i128) as i64)
+    }
+}
+
 /// The windows of a time-sorted stream (checked: unsorted timestamps are an error).
 pub fn windows(t: &Column, spec: WindowSpec) -> Result<Vec<Window>> {
-    if spec.duration_us <= 0 || spec.stride_us <= 0 {
-        return Err(Error::invalid(format!(
-            "window duration and stride must be positive, got {} and {} µs",
-            spec.duration_us, spec.stride_us
-        )));
-    }
+    spec.check()?;
     check_sorted(t)?;
     // Sorted as saturated i64, a uint64 column can only hold a time past i64::MAX at its end.
     if !t.is_empty() && t.get(t.len() - 1) == i64::MAX {
         t.check_times()?;
     }
-    let (start, stop) = match (t.is_empty(), spec.start_us, spec.stop_us) {
-        (_, Some(a), Some(b)) => (a, b),
-        (true, _, _) => return Ok(Vec::new()),
-        (false, a, b) => (a.unwrap_or_else(|| t.get(0)), b.unwrap_or_else(|| t.get(t.len() - 1).saturating_add(1))),
-    };
-    // Counted in i128 before any window is made: timestamps near the ends of i64 must not wrap,
-    // and a corrupt timestamp that stretches the stream must be an error, not an endless loop
-    // or an allocation that aborts the process.
-    let (start, stop, duration, stride) = (start as i128, stop as i128, spec.duration_us as i128, spec.stride_us as i128);
-    let count = if spec.keep_partial {
-        ((stop - start).max(0) + stride - 1) / stride
-    } else if stop - start >= duration {
-        (stop - start - duration) / stride + 1
-    } else {
-        0
-    };
-    // A fixed bound rather than the allocator's verdict: with overcommit a list of many GB is
-    // granted and then filled, so a corrupt timestamp would take the machine's memory.
+    let range = (!t.is_empty()).then(|| (t.get(0), t.get(t.len() - 1)));
+    let plan = Plan::new(range, spec)?;
     let mut out = Vec::new();
-    if usize::try_from(count).map_or(true, |n| n > MAX_WINDOWS || out.try_reserve_exact(n).is_err()) {
-        return Err(Error::invalid(format!(
-            "{count} windows of {duration} µs every {stride} µs over [{start}, {stop}) do not fit in memory: one call lists at most \
-             {MAX_WINDOWS} (is a timestamp corrupt? a longer stride or a start/stop range gives fewer)"
-        )));
-    }
+    out.try_reserve_exact(plan.len()).map_err(|_| Error::invalid(format!("{} windows do not fit in memory", plan.len())))?;
+    let stop = spec.stop_us.unwrap_or(i64::MAX);
     let mut begin = 0;
-    for k in 0..count {
-        // t_start < stop fits i64; a partial window's end may not, and saturates.
-        let t_start = start + k * stride;
-        let t_end = (t_start + duration).min(i64::MAX as i128);
-        let (t_start, t_end) = (t_start as i64, t_end as i64);
+    for k in 0..plan.len() {
+        let (t_start, t_end) = plan.times(k);
         // Window starts only grow, so each search starts at the last window's first event.
         begin = lower_bound(t, t_start, begin);
-        let end = lower_bound(t, t_end.min(stop as i64), begin);
+        let end = lower_bound(t, t_end.min(stop), begin);
         out.push(Window { begin, end, t_start, t_end });
     }
     Ok(out)
@@ -154,6 +195,23 @@ mod tests {
         let t = Column::dense(&bytes, Dtype::I64).unwrap();
         assert_eq!(search_sorted(&t, &[i64::MIN, 3, 4, 5, 6, 9, 10, i64::MAX]), vec![0, 0, 1, 1, 3, 3, 4, 4]);
         assert!(search_sorted(&Column::dense(&[], Dtype::I64).unwrap(), &[1]) == vec![0]);
+    }
+
+    #[test]
+    fn the_plan_of_a_time_range_is_the_rule_of_the_events() {
+        let bytes = col(&[3, 10, 49, 50, 99, 120]);
+        let t = Column::dense(&bytes, Dtype::I64).unwrap();
+        for spec in [
+            WindowSpec::new(50),
+            WindowSpec { stride_us: 20, keep_partial: true, ..WindowSpec::new(50) },
+            WindowSpec { start_us: Some(-7), stop_us: Some(200), ..WindowSpec::new(30) },
+        ] {
+            let plan = Plan::new(Some((3, 120)), spec).unwrap();
+            let want: Vec<_> = windows(&t, spec).unwrap().iter().map(|w| (w.t_start, w.t_end)).collect();
+            assert_eq!((0..plan.len()).map(|k| plan.times(k)).collect::<Vec<_>>(), want);
+        }
+        assert!(Plan::new(None, WindowSpec::new(5)).unwrap().is_empty());
+        assert_eq!(Plan::new(None, WindowSpec { start_us: Some(0), stop_us: Some(10), ..WindowSpec::new(5) }).unwrap().len(), 2);
     }
 
     #[test]

@@ -18,9 +18,7 @@ use rayon::prelude::*;
 /// Words per block of the index: 256 KiB of payload, decoded by one task.
 pub const BLOCK_WORDS: usize = 1 << 16;
 
-/// Bytes of one event record as megaevent stores them: x u16, y u16, t i64, p i8 (little-endian,
-/// packed), `megaevent.events.EVENT_DTYPE`.
-pub const RECORD_BYTES: usize = 13;
+pub use crate::events::column::RECORD_BYTES;
 
 const TIME_HIGH: u32 = 8;
 

@@ -1,9 +1,9 @@
 //! Event frames: every representation of brief §3, rendered into caller-owned buffers so that a
 //! batch of windows writes straight into one stacked array.
 
+use crate::error::{Error, Result};
 use crate::events::column::{Events, Sensor};
 use crate::frames::counts::Counts;
-use crate::error::{Error, Result};
 use crate::frames::paint::paint;
 use crate::frames::percentile::plane_threshold;
 use crate::frames::surfaces::{exp_surface, latest_into, linear_surface, voxel, Latest};
@@ -38,6 +38,15 @@ pub enum FrameDtype {
 }
 
 impl FrameDtype {
+    /// NumPy's name of the type.
+    pub fn name(self) -> &'static str {
+        match self {
+            FrameDtype::U8 => "uint8",
+            FrameDtype::U32 => "uint32",
+            FrameDtype::F32 => "float32",
+        }
+    }
+
     /// Bytes of one element.
     pub fn size(self) -> usize {
         match self {
@@ -54,10 +63,33 @@ pub enum FrameMut<'a> {
     F32(&'a mut [f32]),
 }
 
+/// Every representation's name, in the order `megaevent.frames.REPRESENTATIONS` lists them.
+pub const NAMES: [&str; 6] = ["accumulate", "countmask", "histogram", "timesurface", "voxel", "exp_timesurface"];
+
+/// The parameters of the representations, each read only by those that have it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Params {
+    pub percentile: f64,
+    pub max_window_ms: f64,
+    pub bins: usize,
+    pub tau_us: f64,
+}
+
+impl Params {
+    /// The defaults of `megaevent.frames` (`DEFAULTS`) and of the command line.
+    pub const DEFAULT: Params = Params { percentile: 99.0, max_window_ms: 30.0, bins: 5, tau_us: 5_000.0 };
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params::DEFAULT
+    }
+}
+
 impl Representation {
-    /// The representation of a name of `megaevent.frames`, validated; each parameter is read
-    /// only by the representations that have it.
-    pub fn from_name(name: &str, percentile: f64, max_window_ms: f64, bins: usize, tau_us: f64) -> Result<Self> {
+    /// The representation of a name of [`NAMES`], validated.
+    pub fn from_name(name: &str, params: &Params) -> Result<Self> {
+        let Params { percentile, max_window_ms, bins, tau_us } = *params;
         let rep = match name {
             "accumulate" => Representation::Accumulate { percentile },
             "countmask" => Representation::CountMask { percentile },
@@ -65,10 +97,22 @@ impl Representation {
             "timesurface" => Representation::TimeSurface { max_window_ms },
             "voxel" => Representation::Voxel { bins },
             "exp_timesurface" => Representation::ExpTimeSurface { tau_us },
-            other => return Err(Error::invalid(format!("unknown representation '{other}'"))),
+            other => return Err(Error::invalid(format!("unknown representation '{other}'; choose one of {NAMES:?}"))),
         };
         rep.validate()?;
         Ok(rep)
+    }
+
+    /// The name [`Representation::from_name`] reads.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Representation::Accumulate { .. } => "accumulate",
+            Representation::CountMask { .. } => "countmask",
+            Representation::Histogram => "histogram",
+            Representation::TimeSurface { .. } => "timesurface",
+            Representation::Voxel { .. } => "voxel",
+            Representation::ExpTimeSurface { .. } => "exp_timesurface",
+        }
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -332,7 +376,6 @@ fn zeroed<T: Zeroed>(len: usize) -> Result<Vec<T>> {
     Ok(unsafe { Vec::from_raw_parts(ptr, len, len) })
 }
 
-
 /// An owned frame buffer of any element type.
 #[derive(Debug, Clone, PartialEq)]
 pub enum FrameBuf {
@@ -381,6 +424,14 @@ impl FrameBuf {
 mod tests {
     use super::*;
     use crate::events::column::testing::Owned;
+
+    #[test]
+    fn every_name_builds_the_representation_that_bears_it() {
+        for name in NAMES {
+            assert_eq!(Representation::from_name(name, &Params::DEFAULT).unwrap().name(), name);
+        }
+        assert!(Representation::from_name("rgb", &Params::DEFAULT).is_err());
+    }
 
     fn frame_u8(rep: Representation, ev: &[(u16, u16, i64, i8)], w: usize, h: usize) -> Vec<u8> {
         let owned = Owned::new(ev);

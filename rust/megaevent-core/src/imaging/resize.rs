@@ -68,6 +68,16 @@ pub enum Crop {
     Center,
 }
 
+impl Crop {
+    pub fn parse(name: &str) -> Result<Crop> {
+        Ok(match name {
+            "none" => Crop::None,
+            "center" => Crop::Center,
+            other => return Err(Error::invalid(format!("unknown crop '{other}' (none, center)"))),
+        })
+    }
+}
+
 /// Where a source image maps to: the source box `(left, top, width, height)` in pixels and the
 /// output size.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -135,7 +145,8 @@ impl Default for Resizer {
         // `MEGAEVENT_SIMD` covers resizing too (a pre-AVX2 CPU gives up its SSE4.1 path).
         #[cfg(target_arch = "x86_64")]
         {
-            let ext = if crate::sys::cpu::level() >= crate::sys::cpu::Level::Avx2 { fr::CpuExtensions::Avx2 } else { fr::CpuExtensions::None };
+            let ext =
+                if crate::sys::cpu::level() >= crate::sys::cpu::Level::Avx2 { fr::CpuExtensions::Avx2 } else { fr::CpuExtensions::None };
             // SAFETY: the level is at most what the CPU has.
             unsafe { inner.set_cpu_extensions(ext) };
         }
