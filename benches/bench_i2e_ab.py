@@ -43,8 +43,8 @@ def load(path: str, name: str):
 def main() -> int:
     cores = [("new", new)] + [(name, load(path, f"{name}._core")) for name, path in OTHERS]
     imgs = photographs(64, 224, seed=224)
-    rep = i2e._representation("accumulate", 99.0, 30.0, 5, 5000.0)
-    args = {v: i2e._variant_args(i2e._variant(v)) for v in ("published", "saccade")}
+    rep = i2e._representation("accumulate")
+    args = {v: i2e._checked(v) for v in ("published", "saccade")}
     for v, a in args.items():
         want = new.i2e_frames(imgs, a, rep, 0, 0)
         for name, core in cores:

@@ -201,7 +201,7 @@ def test_the_binding_refuses_images_it_cannot_read_in_place():
     # so a direct caller gets an error, never a read past the buffer or a wrong stride.
     from megaevent import _core
 
-    variant = ("published", 0.12, False, 30.0, 24, 2.0, 0.15)
+    variant = i2e.Published()  # read by attribute name
     with pytest.raises(ValueError, match="3 channels|RGB"):
         _core.i2e_events(np.zeros((1, 4, 4, 4), dtype=np.uint8), variant, 0, 0)
     with pytest.raises(ValueError, match="contiguous"):

@@ -1,21 +1,56 @@
 """Type stubs of the Rust extension. Call it through ``megaevent.frames`` and ``megaevent.noise``."""
 
-from typing import Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
 
+from ._checks import RepresentationOptions
+from .i2e import Published, Saccade
+
 __version__: str
+
+class EventOutOfBoundsError(ValueError):
+    """An event whose pixel is not on the sensor: ``index`` (in the events given), ``x``, ``y``,
+    and the sensor's ``width`` and ``height``."""
+
+    index: int
+    x: int
+    y: int
+    width: int
+    height: int
 
 def simd_level() -> str: ...
 def simd_warning() -> Optional[str]: ...
 
 ColumnSpec = Tuple[npt.NDArray[np.uint8], int, int, int, str]
 EventSpec = Tuple[ColumnSpec, ColumnSpec, Optional[ColumnSpec], ColumnSpec]
-# (name, percentile, max_window_ms, bins, tau_us), as megaevent.frames._representation packs it.
-RepresentationArgs = Tuple[str, float, float, int, float]
-# (name, ratio, training, saccade_ms, steps, radius, c), as megaevent.i2e._variant_args packs it.
-VariantArgs = Tuple[str, float, bool, float, int, float, float]
+# Read by attribute name (name, percentile, max_window_ms, bins, tau_us), as megaevent._checks.representation builds it.
+RepresentationArgs = RepresentationOptions
+# Read by attribute name (ratio, training; or saccade_ms, steps, radius, C), as megaevent.i2e._checked builds it.
+VariantArgs = Union[Published, Saccade]
+
+def representations() -> list[Tuple[str, str, bool]]:
+    """``(name, NumPy dtype, needs timestamps)`` of every representation."""
+    ...
+def representation_defaults() -> Dict[str, float]: ...
+def frame_layout(representation: RepresentationArgs, width: int, height: int) -> Tuple[list[int], str]:
+    """The shape and NumPy dtype name of one frame on a ``width`` x ``height`` sensor."""
+    ...
+def window_times(
+    first_last: Optional[Tuple[int, int]],
+    duration_us: int,
+    stride_us: int,
+    start_us: Optional[int] = None,
+    stop_us: Optional[int] = None,
+    keep_partial: bool = False,
+) -> npt.NDArray[np.int64]:
+    """``(K, 2)`` rows ``(t_start, t_end)`` of the windows of a stream from ``first`` to ``last``."""
+    ...
+def noise_presets() -> Dict[str, Dict[str, Tuple[float, float]]]: ...
+def i2e_timing(variant: VariantArgs) -> Tuple[int, npt.NDArray[np.int64]]:
+    """The span ``T`` (µs) of a variant and each step's timestamp."""
+    ...
 
 def window_table(
     t: ColumnSpec,

@@ -6,6 +6,7 @@ from typing import Tuple
 
 import numpy as np
 
+from ._checks import sensor as _sensor
 from ._numbers import not_whole
 
 #: The dtype megaevent produces: tonic's field names, ``t`` in microseconds, ``p`` 1 = ON, 0 = OFF.
@@ -56,8 +57,6 @@ def synthetic_stream(
     Events follow the bar's two edges (ON on the leading edge, OFF on the trailing one) plus
     5 % uniform background noise, time-sorted, deterministic for a seed.
     """
-    from .frames import _sensor  # frames does not import this module: no cycle
-
     width, height = _sensor(sensor_size)
     rng = np.random.default_rng(seed)
     n = int(duration_us * rate_hz / 1e6)

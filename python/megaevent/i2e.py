@@ -35,15 +35,11 @@ from typing import List, Optional, Tuple, Union
 import numpy as np
 
 from . import _core
-from ._numbers import seeds
+from ._checks import DEFAULTS
+from ._checks import representation as _representation
+from ._numbers import integer, seeds
 from .events import EVENT_DTYPE
-from .frames import Representation, _representation
-
-#: Time steps of the published I2E.
-PUBLISHED_STEPS = 8
-#: Span (µs) over which the published I2E's eight steps are stamped.
-PUBLISHED_SPAN_US = 30_000
-
+from .frames import Representation
 
 @dataclass(frozen=True)
 class Published:
@@ -66,6 +62,12 @@ class Saccade:
 
 Variant = Union[Published, Saccade, str]
 
+_SPAN, _STEP_TIMES = _core.i2e_timing(Published())
+#: Time steps of the published I2E.
+PUBLISHED_STEPS: int = len(_STEP_TIMES)
+#: Span (µs) over which the published I2E's eight steps are stamped.
+PUBLISHED_SPAN_US: int = int(_SPAN)
+
 
 def _variant(variant: Variant) -> Union[Published, Saccade]:
     if isinstance(variant, (Published, Saccade)):
@@ -77,27 +79,33 @@ def _variant(variant: Variant) -> Union[Published, Saccade]:
     raise ValueError(f"unknown I2E variant {variant!r}; choose 'published', 'saccade', Published(...) or Saccade(...)")
 
 
-def _variant_args(v: Union[Published, Saccade]) -> tuple:
-    """The flat (name, ratio, training, saccade_ms, steps, radius, c) of the binding."""
-    p, s = (v, Saccade()) if isinstance(v, Published) else (Published(), v)
-    if isinstance(s.steps, bool) or int(s.steps) != s.steps or s.steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {s.steps!r}")
-    name = "published" if isinstance(v, Published) else "saccade"
-    return name, float(p.ratio), bool(p.training), float(s.saccade_ms), int(s.steps), float(s.radius), float(s.C)
+def _checked(variant: Variant) -> Union[Published, Saccade]:
+    """The variant with plain Python values, as the bindings read it (by attribute)."""
+    v = _variant(variant)
+    if isinstance(v, Published):
+        return Published(float(v.ratio), bool(v.training))
+    steps = None if isinstance(v.steps, bool) else integer(v.steps)
+    if steps is None or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {v.steps!r}")
+    return Saccade(float(v.saccade_ms), steps, float(v.radius), float(v.C))
+
+
+def _convert_options(variant: Variant) -> dict:
+    """The variant as keyword arguments of ``_core.ConvertOptions``."""
+    v = _checked(variant)
+    if isinstance(v, Published):
+        return dict(variant="published", ratio=v.ratio, training=v.training)
+    return dict(variant="saccade", saccade_ms=v.saccade_ms, steps=v.steps, radius=v.radius, c=v.C)
 
 
 def span_us(variant: Variant = "published") -> int:
     """``T``: every event of the variant lies in ``[0, T)`` µs."""
-    v = _variant(variant)
-    return PUBLISHED_SPAN_US if isinstance(v, Published) else int(round(v.saccade_ms * 1000.0))
+    return _core.i2e_timing(_checked(variant))[0]
 
 
 def step_times_us(variant: Variant = "published") -> np.ndarray:
     """The timestamp of every step, ``round(k * T / steps)`` µs (round half away from zero)."""
-    v = _variant(variant)
-    steps, span = (PUBLISHED_STEPS, float(PUBLISHED_SPAN_US)) if isinstance(v, Published) else (int(v.steps), v.saccade_ms * 1000.0)
-    t = np.arange(steps, dtype=np.float64) * span / steps
-    return (np.sign(t) * np.floor(np.abs(t) + 0.5)).astype(np.int64)
+    return _core.i2e_timing(_checked(variant))[1]
 
 
 def _images(images) -> Tuple[np.ndarray, bool]:
@@ -154,7 +162,7 @@ def to_events(
     the row, ``t`` µs in ``[0, span_us(variant))``, ``p`` +1 / -1 (``signed=False``: 1 / 0)."""
     arr, single = _images(images)
     seed, first_index = seeds(seed, first_index, len(arr))
-    records, offsets = _core.i2e_events(arr, _variant_args(_variant(variant)), seed, first_index)
+    records, offsets = _core.i2e_events(arr, _checked(variant), seed, first_index)
     events = records.view(EVENT_DTYPE)
     if not signed:
         events["p"] = events["p"] > 0
@@ -167,10 +175,10 @@ def to_frames(
     representation: Representation = "accumulate",
     variant: Variant = "published",
     *,
-    percentile: float = 99.0,
-    max_window_ms: float = 30.0,
-    bins: int = 5,
-    tau_us: float = 5_000.0,
+    percentile: float = DEFAULTS["percentile"],
+    max_window_ms: float = DEFAULTS["max_window_ms"],
+    bins: int = DEFAULTS["bins"],
+    tau_us: float = DEFAULTS["tau_us"],
     seed: int = 0,
     first_index: int = 0,
 ) -> np.ndarray:
@@ -181,7 +189,7 @@ def to_frames(
     rep = _representation(representation, percentile, max_window_ms, bins, tau_us)
     arr, single = _images(images)
     seed, first_index = seeds(seed, first_index, len(arr))
-    frames = _core.i2e_frames(arr, _variant_args(_variant(variant)), rep, seed, first_index)
+    frames = _core.i2e_frames(arr, _checked(variant), rep, seed, first_index)
     return frames[0] if single else frames
 
 

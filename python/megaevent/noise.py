@@ -15,19 +15,22 @@ from . import _core
 from ._numbers import seeds
 
 Range = Tuple[float, float]
+_PRESETS = _core.noise_presets()  # {name: {gain, dropout, spurious}}, defined in the core
+_PAPER = _PRESETS["paper"]
 
 
 @dataclass(frozen=True)
 class NoiseParams:
-    """Per-image ranges ``[lo, hi)`` of gain, pixel dropout and spurious-event rate."""
+    """Per-image ranges ``[lo, hi)`` of gain, pixel dropout and spurious-event rate; the
+    defaults are the ``paper`` preset."""
 
-    gain: Range = (0.7, 1.4)
-    dropout: Range = (0.0, 0.05)
-    spurious: Range = (0.0, 0.02)
+    gain: Range = _PAPER["gain"]
+    dropout: Range = _PAPER["dropout"]
+    spurious: Range = _PAPER["spurious"]
 
 
 #: ``paper``: the paper's dropout U(0, 0.05); ``v8``: the released recipe's dropout U(0, 0.8).
-PRESETS = {"paper": NoiseParams(), "v8": NoiseParams(dropout=(0.0, 0.8))}
+PRESETS = {name: NoiseParams(**ranges) for name, ranges in _PRESETS.items()}
 
 
 def inject_noise(

@@ -138,7 +138,7 @@ def _slices(recording: Any, sensor_size: Optional[Sequence[int]], window_us: int
     """The ``need`` windows to time, a reader of one window, the sensor size, a source label and a closer."""
     if recording is None:
         from ..events import synthetic_stream
-        from ..frames import _sensor
+        from .._checks import sensor as _sensor
 
         size = _sensor(DEFAULT_SENSOR if sensor_size is None else sensor_size)
         stream = synthetic_stream(size, duration_us=need * window_us, seed=seed)

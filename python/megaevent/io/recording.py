@@ -22,7 +22,13 @@ import numpy as np
 
 from .. import _core
 from .. import frames as _frames
+from .._checks import DEFAULTS
+from .._checks import representation as _representation
+from .._checks import sensor as _sensor
+from .._checks import time_windows as _window_table
+from .._checks import whole as _whole
 from .._columns import event_spec
+from .._core import EventOutOfBoundsError
 from .._numbers import integer as _integer
 from ..events import EVENT_DTYPE
 from .errors import PASS_SENSOR_SIZE, SensorSizeError, UnsortedEventsError
@@ -69,29 +75,17 @@ def regular_windows(first: Optional[int], last: Optional[int], window_us: int, s
     """``(K, 2)`` int64 rows ``(t_start, t_end)``: the rule of :func:`megaevent.frames.windows`
     (window ``k`` starts at ``start + k * stride``; ``start`` defaults to the first timestamp,
     ``stop`` (exclusive) to the last + 1; a window ending after ``stop`` is kept only with
-    ``keep_partial``). An empty recording has windows only when both bounds are given."""
+    ``keep_partial``), from the core that applies it to events. An empty recording has windows
+    only when both bounds are given."""
     stride = window_us if stride_us is None else stride_us
-    if window_us <= 0 or stride <= 0:
-        raise ValueError(f"window and stride must be positive, got {window_us} and {stride} µs")
-    if first is None and (start_us is None or stop_us is None):
-        return np.zeros((0, 2), np.int64)
-    start = int(first if start_us is None else start_us)
-    stop = int(last + 1 if stop_us is None else stop_us)  # type: ignore[operator]
-    if stop <= start:
-        return np.zeros((0, 2), np.int64)
-    span = stop - start
-    if keep_partial:
-        n = (span - 1) // stride + 1  # every start before stop
-    else:
-        n = (span - window_us) // stride + 1 if span >= window_us else 0  # every window ending by stop
-    starts = start + stride * np.arange(n, dtype=np.int64)
-    return np.stack([starts, starts + window_us], axis=1)
+    rng = None if first is None else (_whole("first", first), _whole("last", last))
+    start, stop = (None if v is None else _whole(name, v) for name, v in (("start_us", start_us), ("stop_us", stop_us)))
+    return _core.window_times(rng, _whole("window_us", window_us), _whole("stride_us", stride), start, stop, bool(keep_partial))
 
 
-def frame_nbytes(representation: str, sensor_size: SensorSize, bins: int = 5) -> int:
-    w, h = sensor_size
-    per_pixel = {"accumulate": 3, "countmask": 3, "histogram": 8, "timesurface": 40, "voxel": 4 * bins, "exp_timesurface": 8}
-    return per_pixel[representation] * w * h
+def frame_nbytes(representation: str, sensor_size: SensorSize, bins: int = DEFAULTS["bins"]) -> int:
+    shape, dtype = _core.frame_layout(_representation(representation, bins=bins), *sensor_size)
+    return int(np.prod(shape, dtype=object)) * np.dtype(dtype).itemsize
 
 
 class EventRecording:
@@ -271,8 +265,9 @@ class EventRecording:
     def iter_windows(self, window_us: int = 50_000, representation: str = "accumulate", *,
                      windows: Optional[np.ndarray] = None, stride_us: Optional[int] = None, start_us: Optional[int] = None,
                      stop_us: Optional[int] = None, keep_partial: bool = False, batch_size: Optional[int] = None,
-                     prefetch: bool = True, percentile: float = 99.0, max_window_ms: float = 30.0, bins: int = 5,
-                     tau_us: float = 5_000.0) -> Iterator[FrameBatch]:
+                     prefetch: bool = True, percentile: float = DEFAULTS["percentile"],
+                     max_window_ms: float = DEFAULTS["max_window_ms"], bins: int = DEFAULTS["bins"],
+                     tau_us: float = DEFAULTS["tau_us"]) -> Iterator[FrameBatch]:
         """Renders windows in batches. ``windows`` is any ``(K, 2)`` ``(t_start, t_end)`` table
         sorted by start (overlapping or sparse); without it, the regular windows of ``window_us``.
         Each batch reads only the events its windows cover (merged into contiguous spans) and
@@ -281,7 +276,7 @@ class EventRecording:
         ``prefetch`` the next batch is read while the current one renders (the kernels release
         the GIL). An empty window renders as the representation's empty frame."""
         # Checked before any reading: a zero bin count would divide by zero sizing the batches.
-        _frames._representation(representation, percentile, max_window_ms, bins, tau_us)
+        _representation(representation, percentile, max_window_ms, bins, tau_us)
         if batch_size is not None and not (_integer(batch_size) or 0) >= 1:
             raise ValueError(f"batch_size must be a positive whole number, got {batch_size!r}")
         cut = None
@@ -346,13 +341,9 @@ class EventRecording:
         events, table = loaded
         try:
             frames = _frames.render_table(events, self.sensor_size, table, representation, **params)  # type: ignore[arg-type]
-        except ValueError as exc:
-            if "outside" in str(exc):  # the renderer's sensor check; say which file and when
-                i = int(np.flatnonzero((events["x"] >= self.sensor_size[0]) | (events["y"] >= self.sensor_size[1]))[0])
-                raise SensorSizeError(self.path, f"an event at t={int(events['t'][i])} µs (x={int(events['x'][i])}, y={int(events['y'][i])}) "
-                                                 f"lies outside the {self.sensor_size[0]} x {self.sensor_size[1]} sensor; the sensor size "
-                                                 "is wrong for this file") from None
-            raise
+        except EventOutOfBoundsError as exc:  # the renderer's sensor check; say which file and when
+            raise SensorSizeError(self.path, f"an event at t={int(events['t'][exc.index])} µs (x={exc.x}, y={exc.y}) lies outside the "
+                                             f"{exc.width} x {exc.height} sensor; the sensor size is wrong for this file") from None
         idx = np.arange(b, b + len(table), dtype=np.int64)
         return FrameBatch(frames, idx, table[:, 2].copy(), table[:, 3].copy(), table[:, 1] - table[:, 0])
 
@@ -363,10 +354,6 @@ class EventRecording:
             return np.concatenate(batches)
         empty = _frames.render_table(np.zeros(0, EVENT_DTYPE), self.sensor_size, np.zeros((0, 4), np.int64), representation)  # type: ignore[arg-type]
         return empty
-
-
-# One validation of ``sensor_size`` for frames and recordings.
-_sensor = _frames._sensor
 
 
 def _hot_list(hot: Union[None, PathLike, np.ndarray, Sequence[Tuple[int, int]]]) -> Optional[np.ndarray]:
@@ -423,20 +410,6 @@ def _search_sorted(events: np.ndarray, values: np.ndarray) -> np.ndarray:
     if spec is None:
         return np.searchsorted(events["t"], values, side="left")
     return _core.search_sorted(spec, np.ascontiguousarray(values, dtype=np.int64))
-
-
-def _window_table(windows: np.ndarray) -> np.ndarray:
-    w = np.asarray(windows)
-    if w.ndim != 2 or w.shape[1] != 2:
-        raise ValueError(f"windows must be (K, 2) rows of (t_start, t_end), got shape {w.shape}")
-    w = w.astype(np.int64)
-    if len(w) and np.any(w[:, 1] < w[:, 0]):
-        i = int(np.flatnonzero(w[:, 1] < w[:, 0])[0])
-        raise ValueError(f"window {i} ends before it starts: {w[i].tolist()}")
-    if len(w) > 1 and np.any(w[1:, 0] < w[:-1, 0]):
-        i = int(np.flatnonzero(w[1:, 0] < w[:-1, 0])[0]) + 1
-        raise ValueError(f"windows must be sorted by start; window {i} starts at {w[i, 0]} after {w[i - 1, 0]}")
-    return np.ascontiguousarray(w)
 
 
 def open_recording(path: Union[PathLike, np.ndarray], sensor_size: Optional[Sequence[int]] = None, **kwargs: Any) -> EventRecording:

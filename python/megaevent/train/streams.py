@@ -132,9 +132,7 @@ class Stream:
 
 @functools.lru_cache(maxsize=16)
 def _rgb_options(variant: str, size: int, percentile: float, seed: int) -> "_core.ConvertOptions":
-    name, ratio, training, saccade_ms, steps, radius, c = i2e._variant_args(i2e._variant(variant))
-    return _core.ConvertOptions(size=(size, size), filter="bicubic", variant=name, ratio=ratio, training=training,
-                                saccade_ms=saccade_ms, steps=steps, radius=radius, c=c, seed=seed, output="png",
+    return _core.ConvertOptions(size=(size, size), filter="bicubic", **i2e._convert_options(variant), seed=seed, output="png",
                                 representation="accumulate", percentile=percentile)
 
 

@@ -7,6 +7,7 @@ use megaevent_core::convert::{self, Job, Options, Outcome, Output, STAGES};
 use megaevent_core::i2e::Variant;
 use megaevent_core::imaging::png::{self as png, Level, Pixels};
 use megaevent_core::imaging::{self, Crop, Filter, Geometry, Resizer, RgbImage, Size};
+use megaevent_core::frames::render::Params;
 use megaevent_core::{Error, Representation};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -76,22 +77,14 @@ impl ConvertOptions {
             (None, Some(n)) => Size::ShortSide(n),
             (None, None) => Size::Original,
         };
-        let crop = match crop {
-            "none" => Crop::None,
-            "center" => Crop::Center,
-            other => return Err(Error::invalid(format!("unknown crop '{other}' (none, center)")).into()),
-        };
+        let crop = Crop::parse(crop)?;
         let variant = Variant::from_name(variant, ratio, training, saccade_ms, steps, radius, c)?;
         let output = match output {
             "npz" => Output::Npz { compress },
-            "png" => {
-                let representation = match representation {
-                    "accumulate" => Representation::Accumulate { percentile },
-                    "countmask" => Representation::CountMask { percentile },
-                    other => return Err(Error::invalid(format!("PNG output renders accumulate or countmask frames, not '{other}'")).into()),
-                };
-                Output::Png { representation, level: Level::parse(png_compression)? }
-            }
+            "png" => Output::Png {
+                representation: Representation::from_name(representation, &Params { percentile, ..Params::DEFAULT })?,
+                level: Level::parse(png_compression)?,
+            },
             other => return Err(Error::invalid(format!("unknown output format '{other}' (npz, png)")).into()),
         };
         let options = Options { size, crop, filter: Filter::parse(filter)?, draft, variant, seed, output, fused, fsync, overwrite };
@@ -251,14 +244,7 @@ pub fn resize_image<'py>(
         }
         let data: Vec<u8> = image.as_array().iter().copied().collect();
         let src = RgbImage { width: shape[1], height: shape[0], data };
-        let crop = if crop == "center" {
-            Crop::Center
-        } else if crop == "none" {
-            Crop::None
-        } else {
-            return Err(Error::invalid(format!("unknown crop '{crop}'")).into());
-        };
-        let geo = Geometry::plan(src.width, src.height, Size::Exact { width, height }, crop)?;
+        let geo = Geometry::plan(src.width, src.height, Size::Exact { width, height }, Crop::parse(crop)?)?;
         let filter = Filter::parse(filter)?;
         let mut out = Vec::new();
         threads::detach(py, || Resizer::new().resize(&src, &geo, filter, &mut out))?;

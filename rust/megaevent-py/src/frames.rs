@@ -6,12 +6,14 @@ use crate::params::{to_numpy, RepresentationArgs};
 use crate::threads;
 use megaevent_core::noise::{noise_batch, NoiseParams};
 use megaevent_core::frames::render::FrameMut;
-use megaevent_core::events::window::{self, windows, WindowSpec};
+use megaevent_core::events::window::{self, windows, Plan, WindowSpec};
+use megaevent_core::frames::render::Params;
 use megaevent_core::frames::{batch, render};
-use megaevent_core::{Error, FrameBuf, FrameDtype, Sensor, Window};
+use megaevent_core::{Error, FrameBuf, FrameDtype, Representation, Sensor, Window};
 use numpy::npyffi::{self, npy_intp, PY_ARRAY_API};
 use numpy::{Element, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 use std::ffi::c_int;
 use std::ptr;
 
@@ -37,6 +39,73 @@ pub fn window_table<'py>(
     flat.extend(rows.iter().flat_map(|w| [w.begin as i64, w.end as i64, w.t_start, w.t_end]));
     let n = rows.len();
     Ok(PyArray1::from_vec(py, flat).reshape([n, 4])?.into_any().cast_into::<PyUntypedArray>()?)
+}
+
+/// `(name, dtype, needs_time)` of every representation, in `megaevent.frames.REPRESENTATIONS` order.
+#[pyfunction]
+pub fn representations() -> Vec<(&'static str, &'static str, bool)> {
+    render::NAMES
+        .iter()
+        .map(|&name| {
+            let rep = Representation::from_name(name, &Params::DEFAULT).expect("the defaults are valid");
+            (name, rep.dtype().name(), rep.needs_time())
+        })
+        .collect()
+}
+
+/// The default parameters of the representations, by name.
+#[pyfunction]
+pub fn representation_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let Params { percentile, max_window_ms, bins, tau_us } = Params::DEFAULT;
+    let d = PyDict::new(py);
+    d.set_item("percentile", percentile)?;
+    d.set_item("max_window_ms", max_window_ms)?;
+    d.set_item("bins", bins)?;
+    d.set_item("tau_us", tau_us)?;
+    Ok(d)
+}
+
+/// The shape and NumPy dtype name of one frame on a `width` x `height` sensor.
+#[pyfunction]
+pub fn frame_layout(representation: RepresentationArgs, width: usize, height: usize) -> PyResult<(Vec<usize>, &'static str)> {
+    let rep = representation.build()?;
+    Ok((rep.shape(Sensor::new(width, height).map_err(CoreError)?), rep.dtype().name()))
+}
+
+/// `(K, 2)` int64 rows of (t_start, t_end): the windows of a stream whose timestamps run from
+/// `first` to `last` (None for one without events), by the rule of `window_table`.
+#[pyfunction]
+#[pyo3(signature = (first_last, duration_us, stride_us, start_us=None, stop_us=None, keep_partial=false))]
+pub fn window_times<'py>(
+    py: Python<'py>,
+    first_last: Option<(i64, i64)>,
+    duration_us: i64,
+    stride_us: i64,
+    start_us: Option<i64>,
+    stop_us: Option<i64>,
+    keep_partial: bool,
+) -> PyResult<Bound<'py, PyUntypedArray>> {
+    let spec = WindowSpec { duration_us, stride_us, start_us, stop_us, keep_partial };
+    let plan = Plan::new(first_last, spec).map_err(CoreError)?;
+    let mut flat: Vec<i64> = Vec::new();
+    flat.try_reserve_exact(2 * plan.len())
+        .map_err(|_| CoreError(Error::Memory(format!("cannot allocate the table of {} windows", plan.len()))))?;
+    flat.extend((0..plan.len()).flat_map(|k| <[i64; 2]>::from(plan.times(k))));
+    Ok(PyArray1::from_vec(py, flat).reshape([plan.len(), 2])?.into_any().cast_into::<PyUntypedArray>()?)
+}
+
+/// The noise presets by name, each a dict of its `gain`, `dropout` and `spurious` ranges.
+#[pyfunction]
+pub fn noise_presets(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let presets = PyDict::new(py);
+    for (name, p) in NoiseParams::PRESETS {
+        let d = PyDict::new(py);
+        d.set_item("gain", p.gain)?;
+        d.set_item("dropout", p.dropout)?;
+        d.set_item("spurious", p.spurious)?;
+        presets.set_item(name, d)?;
+    }
+    Ok(presets)
 }
 
 /// Renders one frame (parallel inside the frame); `t_end = None` is the largest timestamp + 1.

@@ -4,6 +4,7 @@ use crate::error::CoreError;
 use crate::params::{to_numpy, RepresentationArgs, VariantArgs};
 use crate::threads;
 use megaevent_core::i2e::{self, EventList, ImageBatch, Published};
+use megaevent_core::events::column::RECORD_BYTES as RECORD;
 use megaevent_core::{Error, FrameBuf, Sensor};
 use numpy::{PyArray1, PyReadonlyArray4, PyReadwriteArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -12,8 +13,6 @@ use rayon::prelude::*;
 /// Packed records and per-image offsets, as `i2e_events` returns them.
 type PackedEvents<'py> = (Bound<'py, PyArray1<u8>>, Bound<'py, PyArray1<i64>>);
 
-/// Bytes of one `megaevent.EVENT_DTYPE` record: x u2, y u2, t i8, p i1, packed little-endian.
-const RECORD: usize = 13;
 
 /// A C-contiguous `(N, H, W, 3)` uint8 array as a batch, without a copy.
 fn image_batch<'a>(a: &'a PyReadonlyArray4<'_, u8>) -> Result<ImageBatch<'a>, CoreError> {
@@ -25,6 +24,13 @@ fn image_batch<'a>(a: &'a PyReadonlyArray4<'_, u8>) -> Result<ImageBatch<'a>, Co
     let pixels =
         a.as_slice().ok().filter(|_| a.is_c_contiguous()).ok_or_else(|| Error::invalid("images must be a C-contiguous uint8 array"))?;
     Ok(ImageBatch::new(pixels, *n, *height, *width)?)
+}
+
+/// The span `T` (µs) of a variant and the timestamp of each of its steps.
+#[pyfunction]
+pub fn i2e_timing<'py>(py: Python<'py>, variant: VariantArgs) -> PyResult<(i64, Bound<'py, PyArray1<i64>>)> {
+    let v = variant.build()?;
+    Ok((v.span_us(), PyArray1::from_iter(py, (0..v.steps()).map(|k| v.step_time_us(k)))))
 }
 
 /// Published I2E of `(N, H, W, 3)` images into `out` (flat `(8, N, 2, H, W)` bytes).

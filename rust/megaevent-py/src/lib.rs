@@ -31,6 +31,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(simd_level, m)?)?;
     m.add_function(wrap_pyfunction!(simd_warning, m)?)?;
+    m.add("EventOutOfBoundsError", m.py().get_type::<error::EventOutOfBoundsError>())?;
+    m.add_function(wrap_pyfunction!(frames::representations, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::representation_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::frame_layout, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::window_times, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::noise_presets, m)?)?;
+    m.add_function(wrap_pyfunction!(i2e::i2e_timing, m)?)?;
     m.add_function(wrap_pyfunction!(frames::window_table, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_frame, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_table, m)?)?;

@@ -1,30 +1,55 @@
-//! Parameter tuples that the Python layer packs once (`frames._representation`,
-//! `i2e._variant_args`), so each binding takes one argument instead of repeating a flat list;
-//! and the one conversion of finished frames to NumPy that the bindings share.
+//! Options read from the Python objects by attribute name (`megaevent._checks.RepresentationOptions`,
+//! `megaevent.i2e.Published` and `Saccade`), so no binding depends on an argument order; and
+//! the one conversion of finished frames to NumPy that the bindings share.
 
 use crate::error::CoreError;
-use megaevent_core::i2e::Variant;
+use megaevent_core::frames::render::Params;
+use megaevent_core::i2e::{Published, Saccade, Variant};
 use megaevent_core::{FrameBuf, Representation};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArray};
 use pyo3::prelude::*;
 
-/// `(name, percentile, max_window_ms, bins, tau_us)`.
+/// A representation by `name` with the parameters of `megaevent.frames`.
 #[derive(FromPyObject)]
-pub struct RepresentationArgs(String, f64, f64, usize, f64);
+pub struct RepresentationArgs {
+    name: String,
+    percentile: f64,
+    max_window_ms: f64,
+    bins: usize,
+    tau_us: f64,
+}
 
 impl RepresentationArgs {
     pub fn build(&self) -> Result<Representation, CoreError> {
-        Ok(Representation::from_name(&self.0, self.1, self.2, self.3, self.4)?)
+        let params = Params { percentile: self.percentile, max_window_ms: self.max_window_ms, bins: self.bins, tau_us: self.tau_us };
+        Ok(Representation::from_name(&self.name, &params)?)
     }
 }
 
-/// `(name, ratio, training, saccade_ms, steps, radius, c)`.
+/// `megaevent.i2e.Published(ratio, training)` or `Saccade(saccade_ms, steps, radius, C)`.
 #[derive(FromPyObject)]
-pub struct VariantArgs(String, f32, bool, f64, usize, f64, f64);
+pub enum VariantArgs {
+    Published {
+        ratio: f32,
+        training: bool,
+    },
+    Saccade {
+        saccade_ms: f64,
+        steps: usize,
+        radius: f64,
+        #[pyo3(attribute("C"))]
+        c: f64,
+    },
+}
 
 impl VariantArgs {
     pub fn build(&self) -> Result<Variant, CoreError> {
-        Ok(Variant::from_name(&self.0, self.1, self.2, self.3, self.4, self.5, self.6)?)
+        let v = match *self {
+            VariantArgs::Published { ratio, training } => Variant::Published(Published { ratio, training }),
+            VariantArgs::Saccade { saccade_ms, steps, radius, c } => Variant::Saccade(Saccade { saccade_ms, steps, radius, c }),
+        };
+        v.validate()?;
+        Ok(v)
     }
 }
 
