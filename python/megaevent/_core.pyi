@@ -7,6 +7,7 @@ import numpy.typing as npt
 
 from ._checks import RepresentationOptions
 from .i2e import Published, Saccade
+from .noise import NoiseParams
 
 __version__: str
 
@@ -98,12 +99,13 @@ def evt2_read(chunk: npt.NDArray[np.uint8], index: Evt2Index, first_block: int, 
 def noise(
     frames: npt.NDArray[np.uint8],
     frame_len: int,
-    gain: Tuple[float, float],
-    dropout: Tuple[float, float],
-    spurious: Tuple[float, float],
+    params: NoiseParams,
     seed: int,
     first_index: int,
-) -> npt.NDArray[np.float32]: ...
+) -> npt.NDArray[np.float32]:
+    """Noise of ``(N, H, W, 3)`` frames passed flat; ``params`` is read by attribute name
+    (``gain``, ``dropout``, ``spurious``)."""
+    ...
 def augment_frames(
     frames: np.ndarray,
     boxes: npt.NDArray[np.int64],

@@ -6,7 +6,7 @@ the same bytes whatever the thread count or however a dataset is split into batc
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Tuple, Union
 
 import numpy as np
@@ -53,7 +53,9 @@ def inject_noise(
         return frames.astype(np.float32)
     flat = np.ascontiguousarray(frames).reshape(-1)
     frame_len = int(np.prod(frames.shape[-3:]))
-    out = _core.noise(flat, frame_len, tuple(params.gain), tuple(params.dropout), tuple(params.spurious), seed, first_index)
+    # Tuples, as the binding reads each range (a list or an array is accepted here too).
+    ranges = NoiseParams(**{f.name: tuple(getattr(params, f.name)) for f in fields(NoiseParams)})
+    out = _core.noise(flat, frame_len, ranges, seed, first_index)
     return out.reshape(frames.shape)
 
 

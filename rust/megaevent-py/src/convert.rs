@@ -4,10 +4,10 @@
 use crate::error::{CoreError, PyCoreResult};
 use crate::threads;
 use megaevent_core::convert::{self, Job, Options, Outcome, Output, STAGES};
+use megaevent_core::frames::render::Params;
 use megaevent_core::i2e::Variant;
 use megaevent_core::imaging::png::{self as png, Level, Pixels};
 use megaevent_core::imaging::{self, Crop, Filter, Geometry, Resizer, RgbImage, Size};
-use megaevent_core::frames::render::Params;
 use megaevent_core::{Error, Representation};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;

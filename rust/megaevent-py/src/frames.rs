@@ -4,11 +4,11 @@ use crate::columns::{ColumnSpec, EventSpec};
 use crate::error::{CoreError, PyCoreResult};
 use crate::params::{to_numpy, RepresentationArgs};
 use crate::threads;
-use megaevent_core::noise::{noise_batch, NoiseParams};
-use megaevent_core::frames::render::FrameMut;
 use megaevent_core::events::window::{self, windows, Plan, WindowSpec};
+use megaevent_core::frames::render::FrameMut;
 use megaevent_core::frames::render::Params;
 use megaevent_core::frames::{batch, render};
+use megaevent_core::noise::{noise_batch, NoiseParams};
 use megaevent_core::{Error, FrameBuf, FrameDtype, Representation, Sensor, Window};
 use numpy::npyffi::{self, npy_intp, PY_ARRAY_API};
 use numpy::{Element, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyUntypedArray};
@@ -231,22 +231,27 @@ pub fn render_table<'py>(
     to_numpy(py, buf, shape)
 }
 
+/// `megaevent.noise.NoiseParams`: the `[lo, hi)` ranges, read by attribute name.
+#[derive(FromPyObject)]
+pub struct NoiseArgs {
+    gain: (f64, f64),
+    dropout: (f64, f64),
+    spurious: (f64, f64),
+}
+
 /// Noise over `(N, H, W, 3)` uint8 frames passed flat with the size of one frame.
 #[pyfunction]
-#[pyo3(signature = (frames, frame_len, gain, dropout, spurious, seed, first_index))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (frames, frame_len, params, seed, first_index))]
 pub fn noise<'py>(
     py: Python<'py>,
     frames: PyReadonlyArray1<'py, u8>,
     frame_len: usize,
-    gain: (f64, f64),
-    dropout: (f64, f64),
-    spurious: (f64, f64),
+    params: NoiseArgs,
     seed: u64,
     first_index: u64,
 ) -> PyResult<Bound<'py, PyArray1<f32>>> {
     let src = frames.as_slice().map_err(|_| crate::error::CoreError(Error::invalid("frames must be contiguous")))?;
-    let params = NoiseParams { gain, dropout, spurious };
+    let params = NoiseParams { gain: params.gain, dropout: params.dropout, spurious: params.spurious };
     let mut out = vec![0f32; src.len()];
     threads::detach(py, || noise_batch(src, frame_len, &params, seed, first_index, &mut out)).map_err(crate::error::CoreError)?;
     Ok(PyArray1::from_vec(py, out))

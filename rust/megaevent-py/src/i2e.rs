@@ -3,8 +3,8 @@
 use crate::error::CoreError;
 use crate::params::{to_numpy, RepresentationArgs, VariantArgs};
 use crate::threads;
-use megaevent_core::i2e::{self, EventList, ImageBatch, Published};
 use megaevent_core::events::column::RECORD_BYTES as RECORD;
+use megaevent_core::i2e::{self, EventList, ImageBatch, Published};
 use megaevent_core::{Error, FrameBuf, Sensor};
 use numpy::{PyArray1, PyReadonlyArray4, PyReadwriteArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -12,7 +12,6 @@ use rayon::prelude::*;
 
 /// Packed records and per-image offsets, as `i2e_events` returns them.
 type PackedEvents<'py> = (Bound<'py, PyArray1<u8>>, Bound<'py, PyArray1<i64>>);
-
 
 /// A C-contiguous `(N, H, W, 3)` uint8 array as a batch, without a copy.
 fn image_batch<'a>(a: &'a PyReadonlyArray4<'_, u8>) -> Result<ImageBatch<'a>, CoreError> {
