@@ -41,6 +41,7 @@ from ._numbers import integer, seeds
 from .events import EVENT_DTYPE
 from .frames import Representation
 
+
 @dataclass(frozen=True)
 class Published:
     """The published I2E; ``training=False`` is the reference's evaluation mode."""
