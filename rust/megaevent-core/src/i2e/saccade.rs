@@ -122,7 +122,8 @@ pub(crate) struct Scratch {
     lo: Vec<f32>,
     h0: Vec<f32>,
     h1: Vec<f32>,
-    flags: Vec<u8>,
+    /// Pixels of the row that reach a level this step, one bit each.
+    bits: Vec<u64>,
 }
 
 /// Fills the padded luma plane (`pad` pixels replicated on every side).
@@ -167,8 +168,8 @@ pub(crate) fn run(sc: &mut Scratch, rgb: &[u8], h: usize, w: usize, p: &Saccade,
     for buf in [&mut sc.h0, &mut sc.h1] {
         buf.resize(w, 0.0);
     }
-    sc.flags.resize(w, 0);
-    let lv = Levels { table: &table, m_max };
+    sc.bits.resize(w.div_ceil(64), 0);
+    let lv = Levels::new(&table, m_max);
     let positions: Vec<Position> = path(p, seed, index).into_iter().map(position).collect();
     // About 24 KiB of `hi` and `lo` per band.
     let band = (3072 / w).clamp(4, 64);
@@ -180,16 +181,20 @@ pub(crate) fn run(sc: &mut Scratch, rgb: &[u8], h: usize, w: usize, p: &Saccade,
     }
 }
 
-struct Levels<'a> {
-    table: &'a [f32],
+/// The level table as the two factors a pixel at level `m` compares against: `up[m + M]` is
+/// `E[m + 1]`, `down[m + M]` is `E[m - 1]`, infinite (of the sign no sample reaches) beyond the
+/// table, so `base * up` and `base * down` are a pixel's `hi` and `lo` without a branch.
+struct Levels {
+    up: Vec<f32>,
+    down: Vec<f32>,
     m_max: i32,
 }
 
-impl Levels<'_> {
-    /// `E[j]`, or `None` beyond the table (a level no sample can reach).
-    #[inline]
-    fn e(&self, j: i32) -> Option<f32> {
-        self.table.get((j + self.m_max) as usize).copied()
+impl Levels {
+    fn new(table: &[f32], m_max: i32) -> Self {
+        let e = |j: i32| table.get((j + m_max) as usize).copied();
+        let (up, down) = (-m_max..=m_max).map(|m| (e(m + 1).unwrap_or(f32::INFINITY), e(m - 1).unwrap_or(f32::NEG_INFINITY))).unzip();
+        Levels { up, down, m_max }
     }
 }
 
@@ -230,17 +235,15 @@ fn step(
             EPS,
             &sc.hi[r.clone()],
             &sc.lo[r.clone()],
-            &mut sc.flags,
+            &mut sc.bits,
         );
         if any {
             let (base, m, hi, lo) = (&sc.base[r.clone()], &mut sc.m[r.clone()], &mut sc.hi[r.clone()], &mut sc.lo[r]);
             let (h0, h1) = (&sc.h0, &sc.h1);
-            simd::for_each_set(&sc.flags, |x| {
+            simd::for_each_bit(&sc.bits, |x| {
                 // The same float32 operations as `sample_row`, so the same sample.
                 let s = (gy * h0[x] + pos.fy * h1[x]) + EPS;
-                let (on, n) = cross(s, base[x], &mut m[x], lv);
-                hi[x] = lv.e(m[x] + 1).map_or(f32::INFINITY, |e| base[x] * e);
-                lo[x] = lv.e(m[x] - 1).map_or(f32::NEG_INFINITY, |e| base[x] * e);
+                let (on, n) = cross(s, base[x], &mut m[x], &mut hi[x], &mut lo[x], lv);
                 if n > 0 {
                     sink.fire(k, x, y, on, n);
                 }
@@ -250,26 +253,25 @@ fn step(
     }
 }
 
-/// Levels crossed by sample `s` from level `m`: `(is_on, n)`, with `m` moved by `n`. Plain
-/// closures, not `&dyn Fn`: this runs once per firing pixel and the indirect calls showed in
-/// the profile.
-#[inline]
-fn cross(s: f32, base: f32, m: &mut i32, lv: &Levels) -> (bool, u32) {
-    let reaches_up = |j: i32| lv.e(*m + j).is_some_and(|e| s >= base * e);
-    let reaches_down = |j: i32| lv.e(*m - j).is_some_and(|e| s <= base * e);
-    let on = if reaches_up(1) {
-        true
-    } else if reaches_down(1) {
-        false
-    } else {
-        return (true, 0);
-    };
-    let mut n = 1;
-    while if on { reaches_up(n + 1) } else { reaches_down(n + 1) } {
+/// Levels crossed by sample `s` from level `m`, whose bounds are `hi` and `lo`: `(is_on, n)`,
+/// with `m` moved by `n` and the bounds by as much. One level at a time, each a compare and a
+/// table step without a branch on the polarity (an ON after an OFF is as likely as not, and
+/// the mispredicted branches showed in the profile); a second level in one step is rare.
+#[inline(always)]
+fn cross(s: f32, base: f32, m: &mut i32, hi: &mut f32, lo: &mut f32, lv: &Levels) -> (bool, u32) {
+    let (mut on, mut n) = (true, 0);
+    loop {
+        let (up, down) = (s >= *hi, s <= *lo);
+        if !(up | down) {
+            return (on, n);
+        }
+        // Both cannot hold: `lo < hi`, the table rising by at least 1 % a level.
+        on = up;
         n += 1;
+        *m += 2 * up as i32 - 1;
+        let i = (*m + lv.m_max) as usize;
+        (*hi, *lo) = (base * lv.up[i], base * lv.down[i]);
     }
-    *m += if on { n } else { -n };
-    (on, n as u32)
 }
 
 #[cfg(test)]
@@ -320,11 +322,14 @@ mod tests {
     #[test]
     fn crossing_counts_match_the_log_definition() {
         let (table, m_max) = level_table(0.15);
-        let lv = Levels { table: &table, m_max };
+        let lv = Levels::new(&table, m_max);
         let base = 50.0f32;
         for s in [50.0f32, 57.0, 58.5, 60.0, 120.0, 30.0, 43.0, 5.5] {
-            let mut m = 0;
-            let (on, n) = cross(s, base, &mut m, &lv);
+            let (mut m, mut hi, mut lo) = (0, base * lv.up[m_max as usize], base * lv.down[m_max as usize]);
+            let (on, n) = cross(s, base, &mut m, &mut hi, &mut lo, &lv);
+            assert_eq!(m, if on { n as i32 } else { -(n as i32) });
+            let e = |j: i32| table[(j + m_max) as usize];
+            assert_eq!((hi, lo), (base * e(m + 1), base * e(m - 1)));
             let q = ((s / base) as f64).ln() / 0.15;
             let want = if q >= 0.0 { q.floor() } else { (-q).floor() } as u32;
             assert_eq!(n, want, "s={s}");

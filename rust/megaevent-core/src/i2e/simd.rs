@@ -344,23 +344,112 @@ multiversion! {
     }
 }
 
-multiversion! {
-    /// Saccade step on one row: `h1 = gx * c + fx * d` (the next luma row's horizontal pass),
-    /// then flags the pixels whose sample `(gy * h0 + fy * h1) + eps` reaches `hi` or `lo`;
-    /// returns whether any did. (The sample is recomputed, bit for bit, where flagged.)
-    pub fn sample_row(c: &[f32], d: &[f32], gx: f32, fx: f32, h0: &[f32], h1: &mut [f32], gy: f32, fy: f32, eps: f32, hi: &[f32], lo: &[f32], flags: &mut [u8]) -> bool {
-        let n = flags.len();
-        let (c, d, h0, h1, hi, lo) = (&c[..n], &d[..n], &h0[..n], &mut h1[..n], &hi[..n], &lo[..n]);
-        let mut any = 0u8;
-        for i in 0..n {
+/// Saccade step on one row: `h1 = gx * c + fx * d` (the next luma row's horizontal pass),
+/// then flags the pixels whose sample `(gy * h0 + fy * h1) + eps` reaches `hi` or `lo`, pixel
+/// `i` as bit `i % 64` of `bits[i / 64]`; returns whether any did. (The sample is recomputed,
+/// bit for bit, where flagged.) AVX2 takes each vector's flags with one `movemask`; the byte
+/// flags the compiler makes of the plain loop cost a chain of packs and shuffles per vector.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn sample_row(
+    level: Level,
+    c: &[f32],
+    d: &[f32],
+    gx: f32,
+    fx: f32,
+    h0: &[f32],
+    h1: &mut [f32],
+    gy: f32,
+    fy: f32,
+    eps: f32,
+    hi: &[f32],
+    lo: &[f32],
+    bits: &mut [u64],
+) -> bool {
+    let n = h1.len();
+    let (c, d, h0, hi, lo) = (&c[..n], &d[..n], &h0[..n], &hi[..n], &lo[..n]);
+    let bits = &mut bits[..n.div_ceil(64)];
+    #[cfg(target_arch = "x86_64")]
+    if level.min(detected()) >= Level::Avx2 {
+        // SAFETY: AVX2 was detected on this CPU; every slice holds `n` values (sliced above).
+        return unsafe { sample_row_avx2(c, d, gx, fx, h0, h1, gy, fy, eps, hi, lo, bits) };
+    }
+    let _ = level;
+    let mut any = 0u64;
+    for (j, word) in bits.iter_mut().enumerate() {
+        let r = 64 * j..(64 * j + 64).min(n);
+        let mut flags = [0u8; 64];
+        let (c, d, h0, h1, hi, lo) = (&c[r.clone()], &d[r.clone()], &h0[r.clone()], &mut h1[r.clone()], &hi[r.clone()], &lo[r]);
+        for i in 0..h1.len() {
             let h = gx * c[i] + fx * d[i];
             h1[i] = h;
             let v = (gy * h0[i] + fy * h) + eps;
-            let f = ((v >= hi[i]) | (v <= lo[i])) as u8;
-            flags[i] = f;
-            any |= f;
+            flags[i] = ((v >= hi[i]) | (v <= lo[i])) as u8;
         }
-        any != 0
+        *word = nonzero_bits(&flags[..h1.len()]);
+        any |= *word;
+    }
+    any != 0
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn sample_row_avx2(
+    c: &[f32],
+    d: &[f32],
+    gx: f32,
+    fx: f32,
+    h0: &[f32],
+    h1: &mut [f32],
+    gy: f32,
+    fy: f32,
+    eps: f32,
+    hi: &[f32],
+    lo: &[f32],
+    bits: &mut [u64],
+) -> bool {
+    use std::arch::x86_64::*;
+    let n = h1.len();
+    let (vgx, vfx, vgy, vfy, veps) = (_mm256_set1_ps(gx), _mm256_set1_ps(fx), _mm256_set1_ps(gy), _mm256_set1_ps(fy), _mm256_set1_ps(eps));
+    let mut any = 0u64;
+    for (j, word) in bits.iter_mut().enumerate() {
+        let (start, end) = (64 * j, (64 * j + 64).min(n));
+        let mut w = 0u64;
+        let mut i = start;
+        while i + 8 <= end {
+            // SAFETY: `i + 8 <= n` and every slice holds `n` values. Separate multiplies and
+            // adds in the scalar order, so the same bits as the loop below.
+            let at = |p: &[f32]| _mm256_loadu_ps(p.as_ptr().add(i));
+            let h = _mm256_add_ps(_mm256_mul_ps(vgx, at(c)), _mm256_mul_ps(vfx, at(d)));
+            _mm256_storeu_ps(h1.as_mut_ptr().add(i), h);
+            let v = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(vgy, at(h0)), _mm256_mul_ps(vfy, h)), veps);
+            let f = _mm256_or_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(v, at(hi)), _mm256_cmp_ps::<_CMP_LE_OQ>(v, at(lo)));
+            w |= (_mm256_movemask_ps(f) as u32 as u64) << (i - start);
+            i += 8;
+        }
+        while i < end {
+            let h = gx * c[i] + fx * d[i];
+            h1[i] = h;
+            let v = (gy * h0[i] + fy * h) + eps;
+            w |= (((v >= hi[i]) | (v <= lo[i])) as u64) << (i - start);
+            i += 1;
+        }
+        *word = w;
+        any |= w;
+    }
+    any != 0
+}
+
+/// Calls `f(i)` for every set bit `i % 64` of `bits[i / 64]`, in order.
+#[inline(always)]
+pub fn for_each_bit(bits: &[u64], mut f: impl FnMut(usize)) {
+    for (j, &word) in bits.iter().enumerate() {
+        let mut m = word;
+        while m != 0 {
+            f(64 * j + m.trailing_zeros() as usize);
+            m &= m - 1;
+        }
     }
 }
 
@@ -447,9 +536,21 @@ mod tests {
             let (rows_a, rows_b) = ([&a[..]; 8], [&b[..]; 8]);
             code_row(level, &rows_a, &rows_b, 0.1, -0.1, &mut code);
             assert!(code.iter().zip(&on).zip(&off).all(|((&c, &n), &f)| c == 8 * (16 * n + f)));
-            let (mut lerp, mut h1, mut flags) = (vec![0f32; n], vec![0f32; n], vec![0u8; n]);
+            let (mut lerp, mut h1, mut flags) = (vec![0f32; n], vec![0f32; n], vec![0u64; n.div_ceil(64)]);
             lerp_row(level, &a, &b, 0.3, 0.7, &mut lerp);
-            sample_row(level, &b, &a, 0.4, 0.6, &a, &mut h1, 0.3, 0.7, 5.0, &b, &a, &mut flags);
+            let hi: Vec<f32> = b.iter().map(|v| 5.2 + 0.6 * v).collect();
+            let lo: Vec<f32> = a.iter().map(|v| 4.8 + 0.6 * v).collect();
+            sample_row(level, &b, &a, 0.4, 0.6, &a, &mut h1, 0.3, 0.7, 5.0, &hi, &lo, &mut flags);
+            let mut flagged = Vec::new();
+            for_each_bit(&flags, |i| flagged.push(i));
+            let want_flagged: Vec<usize> = (0..n)
+                .filter(|&i| {
+                    let v = (0.3 * a[i] + 0.7 * (0.4 * b[i] + 0.6 * a[i])) + 5.0;
+                    v >= hi[i] || v <= lo[i]
+                })
+                .collect();
+            assert!(!want_flagged.is_empty() && want_flagged.len() < n / 2);
+            assert_eq!(flagged, want_flagged, "{level:?}");
             lerp.extend(h1);
             let bits: Vec<u32> = lerp.iter().map(|v| v.to_bits()).collect();
             let (a8, b8): (Vec<u8>, Vec<u8>) =
