@@ -244,33 +244,32 @@ fn step(
                 // The same float32 operations as `sample_row`, so the same sample.
                 let s = (gy * h0[x] + pos.fy * h1[x]) + EPS;
                 let (on, n) = cross(s, base[x], &mut m[x], &mut hi[x], &mut lo[x], lv);
-                if n > 0 {
-                    sink.fire(k, x, y, on, n);
-                }
+                sink.fire(k, x, y, on, n);
             });
         }
         std::mem::swap(&mut sc.h0, &mut sc.h1);
     }
 }
 
-/// Levels crossed by sample `s` from level `m`, whose bounds are `hi` and `lo`: `(is_on, n)`,
-/// with `m` moved by `n` and the bounds by as much. One level at a time, each a compare and a
-/// table step without a branch on the polarity (an ON after an OFF is as likely as not, and
-/// the mispredicted branches showed in the profile); a second level in one step is rare.
+/// Levels crossed by sample `s` from level `m`, whose bounds `hi` or `lo` it reaches (a
+/// flagged pixel): `(is_on, n)`, with `m` moved by `n` and the bounds with it. The first level
+/// is taken without a branch (ON after OFF is as likely as not, and those mispredictions
+/// showed in the profile); a second level in one step is rare. An ON cannot turn OFF on the
+/// way: after one, `lo` is the level below the old `hi`, under `s` (the table rises by at
+/// least 1 % a level).
 #[inline(always)]
 fn cross(s: f32, base: f32, m: &mut i32, hi: &mut f32, lo: &mut f32, lv: &Levels) -> (bool, u32) {
-    let (mut on, mut n) = (true, 0);
+    debug_assert!(s >= *hi || s <= *lo, "cross of a pixel that reaches no level");
+    let on = s >= *hi;
+    let mut n = 0;
     loop {
-        let (up, down) = (s >= *hi, s <= *lo);
-        if !(up | down) {
-            return (on, n);
-        }
-        // Both cannot hold: `lo < hi`, the table rising by at least 1 % a level.
-        on = up;
         n += 1;
-        *m += 2 * up as i32 - 1;
+        *m += 2 * on as i32 - 1;
         let i = (*m + lv.m_max) as usize;
         (*hi, *lo) = (base * lv.up[i], base * lv.down[i]);
+        if !((s >= *hi) | (s <= *lo)) {
+            return (on, n);
+        }
     }
 }
 
@@ -326,7 +325,7 @@ mod tests {
         let base = 50.0f32;
         for s in [50.0f32, 57.0, 58.5, 60.0, 120.0, 30.0, 43.0, 5.5] {
             let (mut m, mut hi, mut lo) = (0, base * lv.up[m_max as usize], base * lv.down[m_max as usize]);
-            let (on, n) = cross(s, base, &mut m, &mut hi, &mut lo, &lv);
+            let (on, n) = if s >= hi || s <= lo { cross(s, base, &mut m, &mut hi, &mut lo, &lv) } else { (true, 0) };
             assert_eq!(m, if on { n as i32 } else { -(n as i32) });
             let e = |j: i32| table[(j + m_max) as usize];
             assert_eq!((hi, lo), (base * e(m + 1), base * e(m - 1)));
