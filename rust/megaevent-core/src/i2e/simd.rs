@@ -417,15 +417,30 @@ unsafe fn sample_row_avx2(
         let (start, end) = (64 * j, (64 * j + 64).min(n));
         let mut w = 0u64;
         let mut i = start;
+        // The flags of the 8 pixels from `i` (`i + 8 <= n`; every slice holds `n` values).
+        // Separate multiplies and adds in the scalar order, so the same bits as the loop below.
+        macro_rules! flags8 {
+            ($i:expr) => {{
+                let i = $i;
+                let h = _mm256_add_ps(_mm256_mul_ps(vgx, _mm256_loadu_ps(c.as_ptr().add(i))), _mm256_mul_ps(vfx, _mm256_loadu_ps(d.as_ptr().add(i))));
+                _mm256_storeu_ps(h1.as_mut_ptr().add(i), h);
+                let v = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(vgy, _mm256_loadu_ps(h0.as_ptr().add(i))), _mm256_mul_ps(vfy, h)), veps);
+                let f = _mm256_or_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(v, _mm256_loadu_ps(hi.as_ptr().add(i))),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(v, _mm256_loadu_ps(lo.as_ptr().add(i))),
+                );
+                _mm256_movemask_ps(f) as u32 as u64
+            }};
+        }
+        if end - start == 64 {
+            // A whole word: eight vectors at fixed shifts (unrolled).
+            for k in 0..8 {
+                w |= flags8!(start + 8 * k) << (8 * k);
+            }
+            i = end;
+        }
         while i + 8 <= end {
-            // SAFETY: `i + 8 <= n` and every slice holds `n` values. Separate multiplies and
-            // adds in the scalar order, so the same bits as the loop below.
-            let at = |p: &[f32]| _mm256_loadu_ps(p.as_ptr().add(i));
-            let h = _mm256_add_ps(_mm256_mul_ps(vgx, at(c)), _mm256_mul_ps(vfx, at(d)));
-            _mm256_storeu_ps(h1.as_mut_ptr().add(i), h);
-            let v = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(vgy, at(h0)), _mm256_mul_ps(vfy, h)), veps);
-            let f = _mm256_or_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(v, at(hi)), _mm256_cmp_ps::<_CMP_LE_OQ>(v, at(lo)));
-            w |= (_mm256_movemask_ps(f) as u32 as u64) << (i - start);
+            w |= flags8!(i) << (i - start);
             i += 8;
         }
         while i < end {
