@@ -422,7 +422,10 @@ unsafe fn sample_row_avx2(
         macro_rules! flags8 {
             ($i:expr) => {{
                 let i = $i;
-                let h = _mm256_add_ps(_mm256_mul_ps(vgx, _mm256_loadu_ps(c.as_ptr().add(i))), _mm256_mul_ps(vfx, _mm256_loadu_ps(d.as_ptr().add(i))));
+                let h = _mm256_add_ps(
+                    _mm256_mul_ps(vgx, _mm256_loadu_ps(c.as_ptr().add(i))),
+                    _mm256_mul_ps(vfx, _mm256_loadu_ps(d.as_ptr().add(i))),
+                );
                 _mm256_storeu_ps(h1.as_mut_ptr().add(i), h);
                 let v = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(vgy, _mm256_loadu_ps(h0.as_ptr().add(i))), _mm256_mul_ps(vfy, h)), veps);
                 let f = _mm256_or_ps(
