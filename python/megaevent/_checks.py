@@ -14,10 +14,14 @@ from ._numbers import integer, not_whole
 _TABLE = _core.representations()  # (name, dtype, needs_time) of each, from the core
 #: The names of the representations, in the core's order.
 REPRESENTATIONS: Tuple[str, ...] = tuple(name for name, _, _ in _TABLE)
+#: The representations whose frames are RGB images (uint8), which PNG files hold as they are.
+RGB_REPRESENTATIONS: Tuple[str, ...] = tuple(name for name, dtype, _ in _TABLE if dtype == "uint8")
 #: The representations that read timestamps.
 NEEDS_TIME = frozenset(name for name, _, needs_time in _TABLE if needs_time)
 #: Default parameters of the representations, from the core.
 DEFAULTS = _core.representation_defaults()
+#: The default normalisation percentile of the RGB representations.
+PERCENTILE: float = DEFAULTS["percentile"]
 
 _INT64 = np.iinfo(np.int64)
 

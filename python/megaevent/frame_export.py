@@ -30,6 +30,7 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 import numpy as np
 
 from . import _lock
+from ._checks import PERCENTILE
 
 CSV_NAME, PART_NAME, MANIFEST_NAME = "frames.csv", "frames.csv.part", "manifest.json"
 # Held (flock) by the run writing into OUT, removed when it ends: one run per OUT at a time.
@@ -61,7 +62,7 @@ def _log_note(text: str) -> None:
     logging.getLogger("megaevent").warning(text)
 
 
-def preview(frame: np.ndarray, representation: str, percentile: float = 99.0) -> np.ndarray:
+def preview(frame: np.ndarray, representation: str, percentile: float = PERCENTILE) -> np.ndarray:
     """A uint8 image of any frame: RGB frames as they are, channels side by side otherwise
     (scaled as :data:`CHANNELS` says)."""
     if frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3:

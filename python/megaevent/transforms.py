@@ -10,6 +10,7 @@ import numpy as np
 from . import frames
 from ._numbers import seeds
 from .noise import NoiseParams, inject_noise
+from ._checks import PERCENTILE
 
 
 @dataclass
@@ -32,7 +33,7 @@ class ToFrame:
     sensor_size: Tuple[int, int]
     representation: frames.Representation = "accumulate"
     window_us: Optional[int] = None
-    percentile: float = 99.0
+    percentile: float = PERCENTILE
     max_window_ms: float = 30.0
     bins: int = 5
     tau_us: float = 5_000.0

@@ -18,6 +18,8 @@ import sys
 from pathlib import Path
 from typing import Optional, Tuple
 
+from .._checks import PERCENTILE, RGB_REPRESENTATIONS
+
 NAME = "convert"
 HELP = "convert a folder of images (JPEG, PNG) into synthetic event streams (.npz) or event frames (PNG)"
 
@@ -45,8 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dst", nargs="?", metavar="DST", help=f"output folder, mirroring SRC's layout (default with no SRC: ./{DEFAULT_DST})")
     out = p.add_argument_group("output")
     out.add_argument("--format", "-f", default="png", choices=["png", "npz"], help="PNG event frames or npz event streams (x, y, t, p, resolution) (default: %(default)s)")
-    out.add_argument("--representation", "-r", default="accumulate", choices=["accumulate", "countmask"], help="frame of PNG output (default: %(default)s)")
-    out.add_argument("--percentile", type=float, default=99.0, help="normalisation percentile of the frame (default: %(default)s)")
+    out.add_argument("--representation", "-r", default="accumulate", choices=RGB_REPRESENTATIONS, help="frame of PNG output (default: %(default)s)")
+    out.add_argument("--percentile", type=float, default=PERCENTILE, help="normalisation percentile of the frame (default: %(default)s)")
     out.add_argument("--png-compression", default="fast", choices=["fast", "default", "best"], help="PNG output: zlib effort, fast (larger files) to best (smallest, slowest) (default: %(default)s)")
     out.add_argument("--compress", action="store_true", help="npz: deflate the arrays (np.savez_compressed)")
     geo = p.add_argument_group("size")

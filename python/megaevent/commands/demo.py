@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List
 
+from .._checks import RGB_REPRESENTATIONS
 from ._args import count, failure, positive_float, positive_int
 
 NAME = "demo"
@@ -61,7 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     g = p.add_argument_group("the stream-only demo (--stream-only)")
     g.add_argument("--stream-only", action="store_true", help="only render a built-in synthetic event stream (a moving bar, 346 x 260) to PNG frames")
-    g.add_argument("--representation", default=None, choices=["accumulate", "countmask"], help="frame kind (default: accumulate)")
+    g.add_argument("--representation", default=None, choices=RGB_REPRESENTATIONS, help="frame kind (default: accumulate)")
     g.add_argument("--seconds", type=positive_float, default=None, help="stream length in seconds (default: 1)")
     g.add_argument("--window-ms", type=positive_float, default=None, help="window length in ms (default: 50)")
 

@@ -10,6 +10,8 @@ from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 
+from .._checks import PERCENTILE
+
 PathLike = Union[str, "os.PathLike[str]"]
 
 
@@ -37,7 +39,7 @@ class Settings:
     c: float = 0.15
     seed: int = 0
     representation: str = "accumulate"  # PNG frames: accumulate or countmask
-    percentile: float = 99.0
+    percentile: float = PERCENTILE
     png_compression: str = "fast"  # fast, default, best
     compress: bool = False  # npz: deflate the members (np.savez_compressed)
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from .. import _core
 from ..convert import IMAGE_SUFFIXES
+from .._checks import PERCENTILE
 
 PathLike = Union[str, Path]
 EXPORT_CSV = "frames.csv"
@@ -288,7 +289,7 @@ def _checked_windows(ws: Any, stride: int) -> Any:
     return ws
 
 
-def window_set(ws: Any, *, percentile: float = 99.0, stride: int = 1, hot_pixel_filter: bool = False) -> WindowFrames:
+def window_set(ws: Any, *, percentile: float = PERCENTILE, stride: int = 1, hot_pixel_filter: bool = False) -> WindowFrames:
     """A :class:`~megaevent.datasets.WindowSet` as a frame set (every ``stride``-th window)."""
     ws = _checked_windows(ws, stride)
     options: Dict[str, Any] = {"percentile": float(percentile)}
@@ -350,7 +351,7 @@ class IntensityWindows(FrameSet):
         return out
 
 
-def intensity_set(ws: Any, *, variant: str = "saccade", seed: int = 0, percentile: float = 99.0, stride: int = 1,
+def intensity_set(ws: Any, *, variant: str = "saccade", seed: int = 0, percentile: float = PERCENTILE, stride: int = 1,
                   max_gap_us: Optional[float] = None) -> IntensityWindows:
     """Real2Sim frames of a :class:`~megaevent.datasets.WindowSet` (every ``stride``-th window):
     each window takes the intensity frame of its recording nearest its time (the set's position

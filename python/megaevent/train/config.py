@@ -24,6 +24,7 @@ import yaml
 
 from ..model.config import DESCRIPTOR_DIM, INFERENCE_SIZE, TRAINING_SIZE, SaladConfig, ViTConfig
 from ..noise import PRESETS as NOISE_PRESETS
+from .._checks import PERCENTILE
 
 PathLike = Union[str, Path]
 
@@ -55,7 +56,7 @@ class StreamConfig:
     input: str = field(default="auto", metadata=_choice(*STREAM_INPUTS))  # auto: manifest.jsonl, .npz, or pixel test
     variant: str = field(default="saccade", metadata=_choice(*I2E_VARIANTS))  # I2E of rgb input
     frame_size: int = 0  # rgb input is resized (bicubic) to frame_size^2 before I2E (0: data.image_size)
-    percentile: float = 99.0  # accumulate normalisation of rgb / events input
+    percentile: float = PERCENTILE  # accumulate normalisation of rgb / events input
     layout: str = field(default="auto", metadata=_choice(*GENERIC_LAYOUTS))  # generic streams
     csv: Optional[str] = None  # generic: CSV of image,place (relative to path); gsv_cities: CSV folder
     cell_m: float = 20.0  # UTM cell of @utm@ names (generic utm layout; SF-XL's M; MSLS without clusters)

@@ -40,6 +40,7 @@ from .. import _core, frames, i2e
 from .._numbers import seeds
 from ..convert import IMAGE_SUFFIXES
 from .config import ConfigError, StreamConfig
+from .._checks import PERCENTILE
 
 log = logging.getLogger("megaevent.train")
 
@@ -70,7 +71,7 @@ class Stream:
     input: str
     variant: str = "saccade"
     frame_size: int = 224
-    percentile: float = 99.0
+    percentile: float = PERCENTILE
     place_names: List[str] = field(default_factory=list)
     groups: Optional[List[np.ndarray]] = None
     skipped: Dict[str, int] = field(default_factory=dict)
