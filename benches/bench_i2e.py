@@ -1,4 +1,4 @@
-"""I2E throughput in images/s, in one run: the published I2E in PyTorch on the CPU (brief §2.1,
+"""I2E throughput in images/s, in one run: the published I2E in PyTorch on the CPU (``docs/i2e.md``,
 the reference's convolution form) against megaevent's kernels for each output form, at
 224 x 224 and 322 x 322, batch 64.
 
@@ -136,7 +136,7 @@ def main() -> int:
             print(f"  {label:45s} {fig[key]:10.0f}{speed}{mbs}")
     r224 = next((r for r in rows if r["size"] == 224), None)
     if r224:
-        print("\ntargets at 224 (brief, 2 cores):")
+        print("\ntargets at 224 (2 cores):")
         print(f"  fused image->frame >= 10,000 img/s: {r224['fused_published']:.0f} "
               f"{'met' if r224['fused_published'] >= 10_000 else 'NOT met'}")
         if "torch_bool" in r224:

@@ -1,4 +1,4 @@
-"""Independent NumPy implementations of the I2E (brief §2.1 and ``docs/i2e.md``) for the tests.
+"""Independent NumPy implementations of the I2E (``docs/i2e.md``) for the tests.
 
 Written from the documents, not from the Rust code: the published I2E takes the HSV value of
 ``uint8 / 255`` (divide, then max, as the reference does in PyTorch), and the saccade model

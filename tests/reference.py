@@ -1,4 +1,4 @@
-"""Plain NumPy implementations of brief §3-4, written independently of the Rust core, to
+"""Plain NumPy implementations of ``docs/representations.md`` and ``docs/noise.md``, written independently of the Rust core, to
 compare the kernels against."""
 
 from __future__ import annotations

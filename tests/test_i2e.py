@@ -1,5 +1,5 @@
-"""The published I2E: bit-exact against independent NumPy and PyTorch implementations of brief
-§2.1, adversarial shapes, training-mode draws, determinism, and bad input."""
+"""The published I2E: bit-exact against independent NumPy and PyTorch implementations of its
+definition (``docs/i2e.md``), adversarial shapes, training-mode draws, determinism, and bad input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The saccade I2E against a plain formulation of its definition (docs/i2e.md, brief §2.2).
+"""The saccade I2E against a plain formulation of its definition (docs/i2e.md).
 
 ``_i2e_reference.saccade`` mirrors the kernel's float32 level table, its bound and sentinels, so
 a mistake in that machinery would be copied into both. Here each pixel simply compares, in

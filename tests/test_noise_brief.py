@@ -1,4 +1,4 @@
-"""Noise injection checked against brief §4 alone, not against a transcription of the kernel.
+"""Noise injection checked against ``docs/noise.md`` alone, not against a transcription of the kernel.
 
 What §4 says, and what is measured here on many images of known content: gain g ~ U(0.7, 1.4)
 per image with x <- 1 - g (1 - x) (so white stays white); dropout resets each pixel to white with

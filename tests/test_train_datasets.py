@@ -1,4 +1,4 @@
-"""The six dataset streams group their images as brief §6 says, each on a tiny generated layout."""
+"""The six dataset streams group their images as ``docs/train.md`` says, each on a tiny generated layout."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The per-stream loss equals pytorch-metric-learning's and a plain-torch multi-similarity loss; the
-parameter groups, freezing and schedule follow the released recipe (brief §6)."""
+parameter groups, freezing and schedule follow the released recipe (``docs/train.md``)."""
 
 from __future__ import annotations
 

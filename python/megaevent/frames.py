@@ -1,4 +1,4 @@
-"""Event frames: the representations of brief §3, rendered by the Rust core.
+"""Event frames: the representations of ``docs/representations.md``, rendered by the Rust core.
 
 ``sensor_size`` is ``(width, height)``; tonic's ``(width, height, polarities)`` is accepted too,
 with 1 or 2 polarities (frames always tell ON from OFF). Events are a structured array (or a mapping)

@@ -1,4 +1,4 @@
-"""I2E: RGB images to events (brief §2), in the Rust core, parallel over images, without the GIL.
+"""I2E: RGB images to events (``docs/i2e.md``), in the Rust core, parallel over images, without the GIL.
 
 Two variants:
 

@@ -1,4 +1,4 @@
-"""Training noise on accumulate frames (brief §4), seeded per image.
+"""Training noise on accumulate frames (``docs/noise.md``), seeded per image.
 
 Image ``i`` of a call draws from the generator of ``(seed, first_index + i)``: the same seed gives
 the same bytes whatever the thread count or however a dataset is split into batches.

@@ -1,4 +1,4 @@
-//! The training augmentation's pixel work in one pass per sample (brief §6): noise on the uint8
+//! The training augmentation's pixel work in one pass per sample (`docs/train.md`): noise on the uint8
 //! accumulate frame ([`crate::noise`], optional), red/blue swap, RandomResizedCrop with the
 //! antialiased bicubic filter of torch's `interpolate(mode="bicubic", antialias=True)` (Pillow's
 //! separable convolution: Keys a = -0.5, the support widened by the scale when reducing, weights

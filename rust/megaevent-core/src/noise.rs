@@ -1,4 +1,4 @@
-//! Sensor noise on accumulate frames (brief §4), applied after percentile normalisation.
+//! Sensor noise on accumulate frames (`docs/noise.md`), applied after percentile normalisation.
 //!
 //! Per image, in this order, from a generator seeded by (seed, image index):
 //! 1. gain `g ~ U(gain)`: `x <- 1 - g (1 - x)` on every channel (scales event intensity);

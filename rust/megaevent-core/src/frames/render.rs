@@ -1,4 +1,4 @@
-//! Event frames: every representation of brief §3, rendered into caller-owned buffers so that a
+//! Event frames: every representation of `docs/representations.md`, rendered into caller-owned buffers so that a
 //! batch of windows writes straight into one stacked array.
 
 use crate::error::{Error, Result};

@@ -1,4 +1,4 @@
-//! I2E: RGB images to events (brief §2), in two variants. `docs/i2e.md` restates all of this.
+//! I2E: RGB images to events (`docs/i2e.md`), in two variants.
 //!
 //! # Published I2E (Ma et al., `Ruichen0424/I2E`), [`Published`]
 //! `V = max(R, G, B) / 255` in float32 (the division is correctly rounded and monotone, so this

@@ -1,4 +1,4 @@
-//! The published I2E (brief §2.1): eight signed differences of the HSV value channel inside a
+//! The published I2E (`docs/i2e.md`): eight signed differences of the HSV value channel inside a
 //! 3x3 neighbourhood, thresholded at `ratio * (max V - min V)`.
 
 use super::simd::{self, Level};
@@ -252,7 +252,7 @@ pub(crate) fn codes(s: &mut Scratch, rgb: &[u8], h: usize, w: usize, p: &Publish
 mod tests {
     use super::*;
 
-    /// Straight from the brief: `V`, clamped indices, `max(D, 0) >= thr`.
+    /// Straight from the definition (`docs/i2e.md`): `V`, clamped indices, `max(D, 0) >= thr`.
     fn naive(rgb: &[u8], h: usize, w: usize, ratio: f32, pairs: &[Pair; 8]) -> Vec<u8> {
         let v: Vec<f32> = rgb.chunks_exact(3).map(|c| c.iter().map(|&k| k as f32 / 255.0).fold(0.0, f32::max)).collect();
         let (lo, hi) = v.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));

@@ -1,6 +1,6 @@
 //! The saccade I2E: an ideal event pixel watching the image move along a micro-saccade.
 //!
-//! The authors' fork is not public; this is the model megaevent defines (brief §2.2), exactly:
+//! The authors' fork is not public; this is the model megaevent defines (`docs/i2e.md`), exactly:
 //!
 //! 1. **Luma** per pixel, float32 on the 0..255 scale: `Y = (0.299 R + 0.587 G) + 0.114 B`.
 //! 2. **Path.** From `Rng::for_item(seed, index)`: `theta = 2 pi u` with `u = rng.uniform()`,
