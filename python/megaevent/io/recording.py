@@ -44,8 +44,8 @@ log = logging.getLogger(__name__)
 #: frames and, at the recording's mean event rate, BATCH_EVENTS events: memory stays bounded
 #: (about 2 x (BATCH_EVENTS x 32 B + BATCH_BYTES) with prefetching) whatever the file's length.
 #: 2 M events (26 MB of EVT 2.0 records) rather than 8 M: glibc reuses blocks that size, while
-#: every larger one is a fresh mapping whose page faults took half a windowed pass (measured on
-#: a 20 s EVT 2.0 recording: 1.21 s a pass with 8 M, 0.66 s with 2 M).
+#: every larger one is a fresh mapping whose page faults took half a windowed pass
+#: (``benches/NOTES.md``).
 BATCH_BYTES = 256 << 20
 BATCH_EVENTS = 2_000_000
 MAX_BATCH = 32

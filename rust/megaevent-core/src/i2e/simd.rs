@@ -3,7 +3,7 @@
 //! Every kernel is plain element-wise code (float32 in IEEE order; Rust never fuses a multiply
 //! and an add on its own), so every instruction set gives the same bits. Levels: the x86_64
 //! baseline (SSE2) and AVX2, taken at [`crate::sys::cpu`]'s level (AVX-512 runs the AVX2 variants;
-//! AVX-512 ones measured 10-30 % faster here and are not written yet).
+//! AVX-512 ones are not written yet: `benches/NOTES.md`).
 
 use crate::sys::cpu::detected;
 pub use crate::sys::cpu::{level, Level};
