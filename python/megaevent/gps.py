@@ -341,10 +341,11 @@ def read_nmea(source: Union[PathLike, Iterable[str]], *, date: Optional[_dt.date
         stamp = getattr(msg, "datestamp", None) if kind == "RMC" else None
         stamp = stamp if isinstance(stamp, _dt.date) else None
         tod = ts.hour * 3600 + ts.minute * 60 + ts.second + ts.microsecond / 1e6
-        if kind == "GGA":
-            good = int(msg.gps_qual or 0) >= min_quality
-        else:
-            good = getattr(msg, "status", "") == "A"
+        try:
+            good = int(msg.gps_qual or 0) >= min_quality if kind == "GGA" else getattr(msg, "status", "") == "A"
+        except ValueError:  # a quality field that is no number: a line that does not parse
+            skipped += 1
+            continue
         fix: Optional[Tuple[float, float]] = None
         try:
             lat, lon = float(msg.latitude), float(msg.longitude)
@@ -465,7 +466,10 @@ def read_gps_csv(path: PathLike, *, time: str = "t", lat: Optional[str] = "lat",
     if not path.is_file():
         raise FileNotFoundError(f"{path}: GPS file not found")
     text = path.read_text(encoding="utf-8-sig", errors="replace")  # -sig: drops the byte-order mark Excel writes
-    dialect_delim = delimiter or (csv.Sniffer().sniff(text.splitlines()[0], delimiters=",;\t ").delimiter if text.strip() else ",")
+    try:
+        dialect_delim = delimiter or (csv.Sniffer().sniff(text.splitlines()[0], delimiters=",;\t ").delimiter if text.strip() else ",")
+    except csv.Error:
+        raise ValueError(f"{path}: cannot tell the delimiter of its header line {text.splitlines()[0][:80]!r}; pass delimiter=") from None
     reader = csv.reader(text.splitlines(), delimiter=dialect_delim, skipinitialspace=True)
     rows, row_lines = [], []
     for r in reader:
