@@ -10,8 +10,9 @@ A STREAM is a folder per place (subfolder name = place), a CSV of image,place, o
 ``megaevent convert`` writes them), ``.npz`` event streams, or RGB images, which the Rust I2E
 converts on the fly (saccade variant unless ``--set data.streams.N.variant=published``).
 
-Exit status: 0 done, 1 the run failed (a non-finite loss, a place whose images all fail),
-2 bad arguments, config, streams or checkpoint, 130 stopped by SIGTERM / Ctrl-C after writing
+Exit status: 0 done, 1 the run failed (a non-finite loss, a place whose images all fail, a
+checkpoint that cannot be written: the previous one is kept), 2 bad arguments, config, streams
+or checkpoint, or an OUT that cannot be written, 130 stopped by SIGTERM / Ctrl-C after writing
 OUT/latest.pt (rerun with --resume auto).
 """
 
@@ -89,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
         trainer = Trainer(cfg, out, resume=args.resume, progress=not args.no_progress)
     except (ConfigError, StreamError, ckpt_io.CheckpointError, TrainError, FileNotFoundError, RuntimeError) as exc:
         return _fail(str(exc))
+    except OSError as exc:  # an OUT that cannot be written (read-only, full)
+        return _fail(f"{exc.filename or out}: {exc.strerror or exc}")
     try:
         from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -99,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         return 130
     except (TrainError, ValueError, RuntimeError) as exc:
         return _fail(str(exc), 1)
+    except OSError as exc:
+        return _fail(f"{exc.filename or out}: {exc.strerror or exc}")
     print(f"megaevent train: step {trainer.step} of {cfg.optim.steps}: {path}" +
           (f"; model in {out / 'model'}" if trainer.step >= cfg.optim.steps else ""), file=sys.stderr)
     return 0

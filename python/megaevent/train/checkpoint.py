@@ -57,8 +57,27 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 def save(path: PathLike, state: Dict[str, Any]) -> Path:
-    """``torch.save`` into a temporary file beside ``path``, then ``os.replace``."""
-    path = Path(path)
+    """``torch.save`` into a temporary file beside ``path``, then ``os.replace``. A checkpoint
+    that cannot be written (a full disk, a read-only folder) is a :class:`CheckpointError`
+    naming ``path``; the previous file there is left as it was."""
+    try:
+        return _write(Path(path), state)
+    except (OSError, RuntimeError) as exc:  # torch.save reports a failed write() as a RuntimeError
+        raise CheckpointError(f"{path}: cannot write the checkpoint: {_write_error(exc)}; the previous {Path(path).name}, "
+                              "if there is one, is kept") from None
+
+
+def _write_error(exc: BaseException) -> str:
+    """The OS's words for a failed write: torch wraps the OSError of ``write()`` in its own error."""
+    seen = exc
+    while seen is not None:
+        if isinstance(seen, OSError) and seen.strerror:
+            return seen.strerror
+        seen = seen.__cause__ or seen.__context__
+    return str(exc).splitlines()[0]
+
+
+def _write(path: Path, state: Dict[str, Any]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
