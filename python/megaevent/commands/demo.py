@@ -95,7 +95,10 @@ def _stream_only(args: argparse.Namespace) -> int:
         events += len(ev)
         table = windows(ev, window, start_us=0, stop_us=span, keep_partial=False)
         for frame in render_table(ev, sensor, table, representation):
-            write_atomic(out / f"{frames_written:06d}.png", encode_png(frame))
+            try:
+                write_atomic(out / f"{frames_written:06d}.png", encode_png(frame))
+            except OSError as exc:
+                return _fail(f"{exc.filename or out}: cannot write: {exc.strerror or exc}")
             frames_written += 1
     took = time.perf_counter() - start
     print(f"{events:,} events -> {frames_written} {representation} frames in {took:.1f} s; wrote {out}/", file=sys.stderr)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple, Union
@@ -175,7 +177,14 @@ class MegaEvent(nn.Module):
         config = self.config()
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         metadata = {"format": CONFIG_FORMAT, "config": json.dumps(config)}
-        save_file(tensors, str(directory / "model.safetensors"), metadata=metadata)
+        target = directory / "model.safetensors"
+        try:
+            save_file(tensors, str(target), metadata=metadata)
+        except Exception as exc:  # safetensors' SafetensorError words a failed write as "... (os error N) ..."
+            failed = re.search(r"os error (\d+)", str(exc))
+            if failed is None:
+                raise
+            raise OSError(int(failed.group(1)), os.strerror(int(failed.group(1))), str(target)) from None
         (directory / "config.json").write_text(json.dumps(config, indent=2) + "\n")
         return directory
 
