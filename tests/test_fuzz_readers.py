@@ -1,12 +1,12 @@
 """The Python readers under hostile bytes (issue 26): every event reader of ``megaevent.io`` (the
 RAW, DAT, AEDAT 2.0 and 4.0 headers, EVT 2.0 and 3.0, DAT, AEDAT 2.0 and 4.0 payloads, text,
-HDF5, NumPy) and the GPS readers (NMEA, CSV), on valid files written here or shared samples and
+HDF5, NumPy), the GPS readers (NMEA, CSV) and the generic dataset's positions CSV, on valid files written here or shared samples and
 on copies that hypothesis mutates (bytes flipped, inserted, deleted, copied over, the file cut).
 
 The contract: a valid file reads exactly what was written (a NumPy decoder written here is the
 reference where the payload is decoded in this project), also when only its header's comment
 lines changed; any other file reads, or raises the project's error naming the file
-(:class:`~megaevent.io.RecordingError`; for GPS files a ``ValueError`` naming it), never another
+(:class:`~megaevent.io.RecordingError`; for GPS and positions files a ``ValueError`` naming it), never another
 exception type, and answers within a deadline (a hang is a failure).
 
 Short by default (``EXAMPLES`` per reader, the file in well under a minute on two busy cores);
@@ -14,11 +14,13 @@ Short by default (``EXAMPLES`` per reader, the file in well under a minute on tw
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import datetime as dt
 import faulthandler
 import functools
 import os
+import shutil
 import signal
 import tempfile
 from pathlib import Path
@@ -543,6 +545,64 @@ def test_gps_fuzz_findings_are_value_errors_naming_the_file(scratch: Path, nmea:
     path = scratch / ("found.nmea" if nmea else "found.csv")
     path.write_bytes(mutate((nmea_text() if nmea else GPS_CSV).encode(), ops))
     _gps_outcome(path, lambda: (read_nmea if nmea else read_gps_csv)(path))
+
+
+# --- a dataset's positions CSV (the generic adapter) -----------------------------------------------
+
+POSITIONS = "recording,t,lat,lon,split\n" + "".join(f"{name},{t},{-27.47 + t * 1e-9},{153.02 + t * 2e-9},{split}\n"
+                                                      for name, split in (("ref.npy", "reference"), ("query.npy", "query"))
+                                                      for t in range(0, 16_000_001, 1_000_000))
+
+
+@functools.lru_cache(maxsize=None)
+def dataset_root() -> Path:
+    """Two 16 s recordings (a few events every 10 ms) beside which the positions CSV is written."""
+    root = Path(tempfile.mkdtemp(prefix="megaevent-fuzz-dataset-"))
+    atexit.register(shutil.rmtree, root, True)
+    ev = np.zeros(1600, [("x", "<u2"), ("y", "<u2"), ("t", "<i8"), ("p", "i1")])
+    ev["t"], ev["x"], ev["y"], ev["p"] = np.arange(1600) * 10_000, np.arange(1600) % 64, np.arange(1600) % 48, np.arange(1600) % 2
+    for name in ("ref.npy", "query.npy"):
+        np.save(root / name, ev)
+    return root
+
+
+def test_the_generic_dataset_reads_its_positions(scratch: Path) -> None:
+    from megaevent.datasets.generic import Generic
+
+    root = dataset_root()
+    (root / "positions.csv").write_text(POSITIONS)
+    sets = Generic(root, sensor_size=(64, 48), time_unit="us", window_us=1_000_000).window_sets()
+    # 1 s windows from the first event (t = 0) to the last (15.99 s): 15 whole ones
+    assert sorted(sets) == ["query", "reference"] and all(len(s) == 15 for s in sets.values())
+
+
+@FUZZ
+@given(ops=MUTATIONS)
+def test_a_mutated_positions_csv_reads_or_raises_an_error_naming_it(scratch: Path, ops) -> None:
+    from megaevent.datasets.generic import Generic
+
+    root = dataset_root()
+    path = root / "positions.csv"
+    path.write_bytes(mutate(POSITIONS.encode(), ops))
+    with deadline():
+        try:
+            Generic(root, sensor_size=(64, 48), time_unit="us", window_us=1_000_000).window_sets()
+        except RecordingError as exc:  # a recording name changed into another file's
+            assert exc.path is not None and str(exc.path) in str(exc)
+        except (ValueError, FileNotFoundError) as exc:  # DatasetFileError, GpsCoverageError among them
+            assert not isinstance(exc, UnicodeError) and (path.name in str(exc) or str(exc).startswith("generic:")), \
+                f"{type(exc).__name__}: {exc}"
+
+
+def test_a_positions_csv_that_is_no_utf8_is_an_error_naming_it() -> None:
+    """Found by the test above: a byte that is no UTF-8 raised UnicodeDecodeError, naming no file."""
+    from megaevent.datasets.generic import Generic
+
+    root = dataset_root()
+    (root / "positions.csv").write_bytes(b"\xf2" + POSITIONS.encode()[1:])
+    with pytest.raises(ValueError, match="positions.csv: needs columns recording") as caught:
+        Generic(root, sensor_size=(64, 48), time_unit="us", window_us=1_000_000).window_sets()
+    assert not isinstance(caught.value, UnicodeError)
 
 
 def test_deadline_catches_a_python_loop() -> None:

@@ -56,7 +56,9 @@ class Generic(Dataset):
 
     def _rows(self) -> Tuple[List[str], List[Dict[str, str]]]:
         path = require(self.positions_path, self.name, "the positions CSV")
-        with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: drops the byte-order mark Excel writes
+        # -sig: drops the byte-order mark Excel writes; a byte that is no UTF-8 reads as U+FFFD (as in read_gps_csv),
+        # so a damaged header or time is an error naming the file, not a UnicodeDecodeError naming none
+        with open(path, newline="", encoding="utf-8-sig", errors="replace") as f:
             reader = csv.DictReader(f)
             rows = []
             for r in reader:
