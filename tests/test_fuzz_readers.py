@@ -1,13 +1,14 @@
 """The Python readers under hostile bytes (issue 26): every event reader of ``megaevent.io`` (the
 RAW, DAT, AEDAT 2.0 and 4.0 headers, EVT 2.0 and 3.0, DAT, AEDAT 2.0 and 4.0 payloads, text,
-HDF5, NumPy), the GPS readers (NMEA, CSV) and the generic dataset's positions CSV, on valid files written here or shared samples and
-on copies that hypothesis mutates (bytes flipped, inserted, deleted, copied over, the file cut).
+HDF5, NumPy), the GPS readers (NMEA, CSV) and the generic dataset's positions CSV, on valid files
+written here or shared samples and on copies that hypothesis mutates (bytes flipped, inserted,
+deleted, copied over, the file cut).
 
 The contract: a valid file reads exactly what was written (a NumPy decoder written here is the
 reference where the payload is decoded in this project), also when only its header's comment
 lines changed; any other file reads, or raises the project's error naming the file
-(:class:`~megaevent.io.RecordingError`; for GPS and positions files a ``ValueError`` naming it), never another
-exception type, and answers within a deadline (a hang is a failure).
+(:class:`~megaevent.io.RecordingError`; for GPS and positions files a ``ValueError`` naming it),
+never another exception type, and answers within a deadline (a hang is a failure).
 
 Short by default (``EXAMPLES`` per reader, the file in well under a minute on two busy cores);
 ``MEGAEVENT_FUZZ=1`` runs 2000 examples each, ``MEGAEVENT_FUZZ_EXAMPLES=N`` any number."""
