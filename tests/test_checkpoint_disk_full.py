@@ -89,3 +89,31 @@ def test_save_that_cannot_write_names_the_checkpoint_and_keeps_the_old_one(tmp_p
     assert proc.stdout.startswith(f"{path}: cannot write the checkpoint: File too large"), proc.stdout
     assert _digest(path) == kept and ckpt_io.load(path)["step"] == 1
     assert [p.name for p in tmp_path.iterdir()] == [ckpt_io.LATEST]
+
+
+def _can_mount_tmpfs() -> bool:
+    try:
+        return subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
+                              capture_output=True, timeout=30).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+@pytest.mark.skipif(not _can_mount_tmpfs(), reason="no tmpfs can be mounted here (needs root or a user namespace with unshare)")
+def test_a_checkpoint_on_a_really_full_tmpfs_is_an_error_naming_it_and_the_old_one_loads(tmp_path: Path) -> None:
+    """The same on a real ENOSPC: a 1 MiB tmpfs, mounted in the child's own mount namespace, holds
+    a small checkpoint and then has no room for a 4 MB one."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    code = (f"import hashlib, torch; from megaevent.train import checkpoint as c\n"
+            f"p = {str(disk / ckpt_io.LATEST)!r}\n"
+            f"c.save(p, {{'step': 1, 'weights': torch.zeros(16)}}); kept = open(p, 'rb').read()\n"
+            f"try:\n    c.save(p, {{'step': 2, 'weights': torch.ones(1 << 20)}})\n"
+            f"except c.CheckpointError as e:\n    print(e)\n"
+            f"import os; print(open(p, 'rb').read() == kept, c.load(p)['step'], sorted(os.listdir({str(disk)!r})))\n")
+    proc = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c", f"mount -t tmpfs -o size=1m tmpfs {disk} && "
+                           'exec "$@"', "sh", sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    error, state = proc.stdout.splitlines()
+    assert error.startswith(f"{disk / ckpt_io.LATEST}: cannot write the checkpoint: No space left on device"), error
+    assert state == "True 1 ['latest.pt']", state
