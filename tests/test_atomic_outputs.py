@@ -142,7 +142,7 @@ def test_a_checkpoint_save_whose_rename_fails_leaves_the_previous_checkpoint(tmp
 
     path = tmp_path / checkpoint.LATEST
     checkpoint.save(path, {"step": 1, "w": torch.ones(3)})
-    with watching_writes(fail_renames_onto=(path,)), pytest.raises(OSError, match="on purpose"):
+    with watching_writes(fail_renames_onto=(path,)), pytest.raises(checkpoint.CheckpointError, match="latest.pt: .*on purpose"):
         checkpoint.save(path, {"step": 2, "w": torch.zeros(3)})
     assert checkpoint.load(path)["step"] == 1
     assert [p.name for p in tmp_path.iterdir()] == [checkpoint.LATEST], "a temporary was left"

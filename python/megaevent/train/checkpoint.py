@@ -62,13 +62,13 @@ def save(path: PathLike, state: Dict[str, Any]) -> Path:
     naming ``path``; the previous file there is left as it was."""
     try:
         return _write(Path(path), state)
-    except (OSError, RuntimeError) as exc:  # torch.save reports a failed write() as a RuntimeError
+    except (OSError, RuntimeError) as exc:  # RuntimeError: torch's zip writer words some failed writes as its own error
         raise CheckpointError(f"{path}: cannot write the checkpoint: {_write_error(exc)}; the previous {Path(path).name}, "
                               "if there is one, is kept") from None
 
 
 def _write_error(exc: BaseException) -> str:
-    """The OS's words for a failed write: torch wraps the OSError of ``write()`` in its own error."""
+    """The OS's words for a failed write (``File too large``), also when torch raised its own error from it."""
     seen = exc
     while seen is not None:
         if isinstance(seen, OSError) and seen.strerror:
