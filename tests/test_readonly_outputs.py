@@ -50,7 +50,10 @@ DENIED = READ_ONLY if METHOD == "mount" else "Permission denied"
 
 def run_readonly(read_only: Sequence[Path], *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
     """``python -m megaevent ARGS`` with each folder of ``read_only`` unwritable for it."""
-    cmd = [sys.executable, "-m", "megaevent", *args]
+    return run_command_readonly(read_only, [sys.executable, "-m", "megaevent", *args], timeout)
+
+
+def run_command_readonly(read_only: Sequence[Path], cmd: Sequence[str], timeout: int = 600) -> subprocess.CompletedProcess:
     if METHOD == "chmod":
         modes = {p: p.stat().st_mode for p in read_only}
         for p in read_only:
@@ -223,15 +226,5 @@ def test_the_read_only_folder_really_refuses_writes(tmp_path: Path) -> None:
     """The premise: a child cannot create a file in the folder (else every test above proves nothing)."""
     d = tmp_path / "d"
     d.mkdir()
-    code = f"open({str(d / 'x')!r}, 'w')"
-    if METHOD == "chmod":
-        d.chmod(0o555)
-        try:
-            proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-        finally:
-            d.chmod(0o755)
-    else:
-        mount = f"mount --bind {d} {d} && mount -o remount,ro,bind {d} && exec \"$@\""
-        proc = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c", mount, "sh", sys.executable, "-c", code],
-                              capture_output=True, text=True)
+    proc = run_command_readonly([d], [sys.executable, "-c", f"open({str(d / 'x')!r}, 'w')"])
     assert proc.returncode != 0 and DENIED in proc.stderr and not (d / "x").exists()
