@@ -24,6 +24,7 @@ import os
 import shutil
 import signal
 import tempfile
+import traceback
 from pathlib import Path
 from tokenize import TokenError
 from typing import Any, Callable, Iterator, List, Sequence, Tuple
@@ -86,6 +87,9 @@ def outcome(path: Path, read: Callable[[], Any], known: Tuple[type, ...] = ()) -
             assert exc.path == path and str(path) in str(exc), f"the error does not name {path}: {exc}"
             return exc
         except known as exc:
+            where = [(Path(f.filename).name, f.name) for f in traceback.extract_tb(exc.__traceback__)]
+            if not any(frame in where for frame in KNOWN_WHERE[known]):
+                raise  # the type of a known bug, from elsewhere: a new bug
             return Known(exc)
 
 
@@ -93,7 +97,11 @@ def outcome(path: Path, read: Callable[[], Any], known: Tuple[type, ...] = ()) -
 #: (test_known_*) and kept out of the property tests until it is fixed: then delete the entry.
 #: eventcv's decode errors of a slice (EventcvSource._slice); h5py's errors on a damaged file's
 #: metadata (Hdf5Source._setup); NumPy's header parse errors (open_numpy).
-KNOWN = {"eventcv": (ValueError, RuntimeError), "hdf5": (KeyError, RuntimeError, OSError), "numpy": (SyntaxError, TokenError)}
+KNOWN = {"eventcv": (ValueError, RuntimeError), "hdf5": (KeyError, RuntimeError, OSError, UnicodeDecodeError),
+         "numpy": (SyntaxError, TokenError, NotImplementedError)}
+#: Where each known bug's exception comes from: only an exception raised through that function is tolerated.
+KNOWN_WHERE = {KNOWN["eventcv"]: [("sources.py", "_slice")], KNOWN["hdf5"]: [("sources.py", "_setup"), ("sources.py", "__init__")],
+               KNOWN["numpy"]: [("sources.py", "_open_numpy")]}
 
 
 # --- mutations ---------------------------------------------------------------------------------
@@ -170,6 +178,17 @@ def test_header_parsers_return_or_raise_the_recording_error_naming_the_file(even
     path.write_bytes(mutate(data, ops, 0, 600))
     for reader in {HEADER_READERS[suffix], read_raw_header, read_dat_header, read_aedat4_header, read_aedat2_header}:
         outcome(path, lambda: reader(path))
+
+
+def test_an_aedat4_header_size_below_zero_is_a_recording_error(events_dir: Path, tmp_path: Path) -> None:
+    """Found by atheris: a negative IOHeader size reached ``f.read``, whose ValueError named no file."""
+    data = bytearray(_shared(events_dir, "aedat4/tonic_sample_dvxplorer.aedat4"))
+    data[14:18] = (-5).to_bytes(4, "little", signed=True)
+    path = tmp_path / "negative.aedat4"
+    path.write_bytes(bytes(data))
+    for read in (read_aedat4_header, read_events):
+        with pytest.raises(RecordingError, match=r"negative.aedat4: the AEDAT 4.0 header size field is -5"):
+            read(path)
 
 
 # --- EVT 2.0: the Rust core's decoder against the NumPy one ---------------------------------------
@@ -442,11 +461,12 @@ def test_numpy_files_mutated_anywhere_read_or_raise_naming_the_file(scratch: Pat
 
 # --- the known bugs, pinned: each passes once io/sources.py words these errors ---------------------
 
-def _known(reason: str) -> Any:
-    return pytest.mark.xfail(strict=True, reason=f"io/sources.py: {reason}")
+def _known(reason: str, raises: Tuple[type, ...]) -> Any:
+    """Strict, and only for the bug's own exception: another failure (or none) fails the test."""
+    return pytest.mark.xfail(strict=True, raises=raises, reason=f"io/sources.py: {reason}")
 
 
-@_known("EventcvSource._slice lets eventcv's ValueError('AEDAT4 LZ4 packet is corrupt') out of a read, unworded")
+@_known("EventcvSource._slice lets eventcv's ValueError('AEDAT4 LZ4 packet is corrupt') out of a read, unworded", (ValueError,))
 def test_known_a_corrupt_aedat4_packet_is_a_recording_error_naming_the_file(events_dir: Path, tmp_path: Path) -> None:
     path = tmp_path / "corrupt.aedat4"
     path.write_bytes(mutate(_shared(events_dir, "aedat4/tonic_sample_dvxplorer.aedat4"), [("flip", 2342, 1)]))
@@ -454,16 +474,40 @@ def test_known_a_corrupt_aedat4_packet_is_a_recording_error_naming_the_file(even
         read_events(path)
 
 
-@_known("Hdf5Source._setup lets h5py's KeyError / RuntimeError on damaged metadata out, unworded")
-@pytest.mark.parametrize("at", [2104, 2110, 50000, 942276])
-def test_known_a_damaged_hdf5_file_is_a_recording_error_naming_the_file(tmp_path: Path, at: int) -> None:
+@_known("Hdf5Source._setup lets h5py's KeyError / RuntimeError / UnicodeDecodeError on damaged metadata out, unworded",
+        (KeyError, RuntimeError, UnicodeDecodeError))
+@pytest.mark.parametrize("at, xor", [(2104, 1), (2110, 1), (50000, 1), (942276, 1), (1448, 224)])  # the last one found by atheris
+def test_known_a_damaged_hdf5_file_is_a_recording_error_naming_the_file(tmp_path: Path, at: int, xor: int) -> None:
     path = tmp_path / "damaged.h5"
-    path.write_bytes(mutate(h5_bytes(), [("flip", at, 1)]))
+    path.write_bytes(mutate(h5_bytes(), [("flip", at, xor)]))
     with pytest.raises(RecordingError, match="damaged.h5"):
         read_events(path)
 
 
-@_known("open_numpy lets np.load's SyntaxError / tokenize.TokenError on a damaged .npy header out, unworded")
+@_known("open_numpy lets zipfile's NotImplementedError on a damaged .npz central record out, unworded (found by atheris)",
+        (NotImplementedError,))
+def test_known_an_npz_with_a_damaged_zip_version_is_a_recording_error_naming_the_file(tmp_path: Path) -> None:
+    data = bytearray(numpy_bytes(False))
+    data[data.find(b"PK\x01\x02") + 6] = 205  # the first central record's "version needed to extract": 20.5, refused
+    path = tmp_path / "damaged.npz"
+    path.write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match="damaged.npz"):
+        read_events(path, (64, 48))
+
+
+def test_a_stated_sensor_size_of_zero_is_a_sensor_size_error_naming_the_file(tmp_path: Path) -> None:
+    """Found by atheris: an HDF5 height attribute of 0 gave frames' ValueError, naming no file."""
+    h5py = pytest.importorskip("h5py")
+    path = tmp_path / "empty_sensor.h5"
+    path.write_bytes(h5_bytes())
+    with h5py.File(path, "r+") as f:
+        f.attrs["height"] = 0
+    with pytest.raises(SensorSizeError, match=r"empty_sensor.h5: the sensor size the file states is unusable \(sensor_size must be positive, "
+                                               r"got 64 x 0\)"):
+        read_events(path)
+
+
+@_known("open_numpy lets np.load's SyntaxError / tokenize.TokenError on a damaged .npy header out, unworded", (SyntaxError, TokenError))
 @pytest.mark.parametrize("old, new", [(b"'x'", b"&x'"), (b"}", b"|")])
 def test_known_a_npy_with_a_damaged_header_is_a_recording_error_naming_the_file(tmp_path: Path, old: bytes, new: bytes) -> None:
     path = tmp_path / "damaged.npy"

@@ -218,6 +218,8 @@ def read_aedat4_header(path: Path) -> Aedat4Header:
         if len(raw) < 4:
             raise TruncatedFileError(path, "the file ends inside its AEDAT 4.0 header")
         hsize = struct.unpack("<i", raw)[0]
+        if hsize < 0:
+            raise RecordingError(path, f"the AEDAT 4.0 header size field is {hsize}: the file is damaged or not AEDAT 4.0")
         buf = f.read(hsize)
         if len(buf) < hsize or hsize < 8:
             raise TruncatedFileError(path, "the file ends inside its AEDAT 4.0 header")

@@ -132,10 +132,13 @@ class EventRecording:
             if size is None:
                 raise SensorSizeError(self.path, f"the file states no sensor size; {PASS_SENSOR_SIZE}. "
                                                  "It is not taken from the events: they only bound what fired.")
+            try:
+                self.sensor_size: SensorSize = _sensor(size)
+            except ValueError as exc:  # `given` passed this check above: the size is the file's, damaged
+                raise SensorSizeError(self.path, f"the sensor size the file states is unusable ({exc}): the file is damaged") from None
         except BaseException:
             self.source.close()
             raise
-        self.sensor_size: SensorSize = _sensor(size)
         self.hot_pixel_filter = bool(hot_pixel_filter)
         self.hot_pixel_std = float(hot_pixel_std)
         self._fixed_hot = _hot_list(hot_pixels)
