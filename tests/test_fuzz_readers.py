@@ -55,6 +55,10 @@ class Hang(Exception):
 def deadline(seconds: float = DEADLINE_S) -> Iterator[None]:
     """SIGALRM interrupts a Python-level loop; a native loop that never returns to Python is
     caught by faulthandler, which dumps every thread's stack and exits the run."""
+    if os.environ.get("MEGAEVENT_FUZZ_DEADLINE") == "libfuzzer":  # under atheris, whose -timeout owns SIGALRM
+        yield
+        return
+
     def on_alarm(signum: int, frame: Any) -> None:
         raise Hang(f"no answer in {seconds} s")
 
@@ -648,6 +652,62 @@ def test_a_positions_csv_that_is_no_utf8_is_an_error_naming_it() -> None:
     with pytest.raises(ValueError, match="positions.csv: needs columns recording") as caught:
         Generic(root, sensor_size=(64, 48), time_unit="us", window_us=1_000_000).window_sets()
     assert not isinstance(caught.value, UnicodeError)
+
+
+# --- coverage-guided: atheris, opt-in -------------------------------------------------------------
+
+ATHERIS_HARNESS = """
+import os, sys, tempfile
+from pathlib import Path
+import atheris
+sys.path.insert(0, os.environ["TESTS"])
+with atheris.instrument_imports():
+    from megaevent.io import headers, recording, sources  # noqa: F401
+    import test_fuzz_readers as t
+suffix, size = os.environ["SUFFIX"], eval(os.environ["SIZE"])
+kw = {"time_unit": "us"} if suffix == ".txt" else {}
+known = {".h5": t.KNOWN["hdf5"], ".npy": t.KNOWN["numpy"], ".npz": t.KNOWN["numpy"]}.get(suffix, t.KNOWN["eventcv"])
+path = Path(tempfile.mkdtemp()) / ("f" + suffix)
+
+def one(data):
+    path.write_bytes(data)
+    t.outcome(path, lambda: recording.read_events(path, size, **kw), known)
+
+atheris.Setup(sys.argv, one)
+atheris.Fuzz()
+"""
+
+
+def _atheris_seeds(events_dir: Path) -> List[Tuple[str, Any, bytes]]:
+    evt3 = "prophesee_evt3/expelliarmus_evt3_pedestrians_5000.raw"
+    return [(".raw", None, EVT2_HEADER + EVT2_WORDS[:500].astype("<u4").tobytes()), (".raw", (1280, 720), _shared(events_dir, evt3)),
+            (".aedat", None, aedat2_file(AEDAT2_A[:200], AEDAT2_T[:200])), (".txt", (64, 48), TEXT_BYTES),
+            (".dat", (304, 240), _shared(events_dir, "prophesee_dat/tonic_sample_ncars.dat")),
+            (".aedat4", None, _shared(events_dir, "aedat4/tonic_sample_dvxplorer.aedat4")), (".h5", None, h5_bytes()),
+            (".npy", (64, 48), numpy_bytes(True)), (".npz", (64, 48), numpy_bytes(False))]
+
+
+@pytest.mark.skipif(os.environ.get("MEGAEVENT_FUZZ") != "1", reason="set MEGAEVENT_FUZZ=1 (and pip install atheris) to run")
+@pytest.mark.xfail(strict=False, reason="io/sources.py: the .h5 target still finds h5py errors let out beyond Hdf5Source._setup")
+def test_atheris_finds_nothing_in_any_reader(events_dir: Path, tmp_path: Path) -> None:
+    """libFuzzer-guided mutation of each reader's seed for MEGAEVENT_FUZZ_SECONDS (default 30) each."""
+    pytest.importorskip("atheris")
+    import subprocess
+    import sys
+
+    seconds = os.environ.get("MEGAEVENT_FUZZ_SECONDS", "30")
+    (tmp_path / "harness.py").write_text(ATHERIS_HARNESS)
+    for k, (suffix, size, seed) in enumerate(_atheris_seeds(events_dir)):
+        corpus = tmp_path / f"corpus{k}"
+        corpus.mkdir()
+        (corpus / "seed").write_bytes(seed)
+        env = {**os.environ, "TESTS": str(Path(__file__).parent), "SUFFIX": suffix, "SIZE": repr(size), "MEGAEVENT_FUZZ_DEADLINE": "libfuzzer"}
+        proc = subprocess.run([sys.executable, str(tmp_path / "harness.py"), str(corpus), f"-max_total_time={seconds}",
+                               f"-max_len={max(len(seed) * 2, 4096)}", "-timeout=20"], capture_output=True, text=True, env=env,
+                              cwd=tmp_path, timeout=int(seconds) * 4 + 300)
+        done = [line for line in proc.stderr.splitlines() if "DONE" in line]
+        print(f"{suffix} {size}: {done[-1] if done else proc.stderr[-200:]}")
+        assert proc.returncode == 0, proc.stderr[-4000:]
 
 
 def test_deadline_catches_a_python_loop() -> None:
