@@ -28,7 +28,7 @@ LATEST, BEST = "latest.pt", "best.pt"
 
 
 class CheckpointError(ValueError):
-    """A checkpoint that cannot be read, or that does not fit the run resuming from it."""
+    """A checkpoint that cannot be read or written, or that does not fit the run resuming from it."""
 
 
 def milestone_name(step: int) -> str:
@@ -56,11 +56,27 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 def save(path: PathLike, state: Dict[str, Any]) -> Path:
-    """``torch.save`` into a temporary file beside ``path``, then ``os.replace``."""
+    """``torch.save`` into a temporary file beside ``path``, then ``os.replace``. A checkpoint
+    that cannot be written (a full disk, a read-only folder) is a :class:`CheckpointError`
+    naming ``path``; the previous file there is left as it was."""
     path = Path(path)
-    with atomic_file(path, fsync=True) as fh:
-        torch.save({"format": FORMAT, "version": VERSION, **state}, fh)
+    try:
+        with atomic_file(path, fsync=True) as fh:
+            torch.save({"format": FORMAT, "version": VERSION, **state}, fh)
+    except (OSError, RuntimeError) as exc:  # RuntimeError: torch's zip writer words some failed writes as its own error
+        raise CheckpointError(f"{path}: cannot write the checkpoint: {_write_error(exc)}; the previous {path.name}, "
+                              "if there is one, is kept") from None
     return path
+
+
+def _write_error(exc: BaseException) -> str:
+    """The OS's words for a failed write (``File too large``), also when torch raised its own error from it."""
+    seen: "BaseException | None" = exc
+    while seen is not None:
+        if isinstance(seen, OSError) and seen.strerror:
+            return seen.strerror
+        seen = seen.__cause__ or seen.__context__
+    return str(exc).splitlines()[0]
 
 
 def load(path: PathLike) -> Dict[str, Any]:
