@@ -24,9 +24,7 @@ import os
 import shutil
 import signal
 import tempfile
-import traceback
 from pathlib import Path
-from tokenize import TokenError
 from typing import Any, Callable, Iterator, List, Sequence, Tuple
 
 import numpy as np
@@ -73,39 +71,15 @@ def deadline(seconds: float = DEADLINE_S) -> Iterator[None]:
         faulthandler.cancel_dump_traceback_later()
 
 
-class Known:
-    """An exception of a known bug, pinned by a strict xfail test below (see KNOWN)."""
-
-    def __init__(self, exc: BaseException) -> None:
-        self.exc = exc
-
-
-def outcome(path: Path, read: Callable[[], Any], known: Tuple[type, ...] = ()) -> Any:
-    """``read()``'s result, or the RecordingError it raised, checked to name ``path``; an
-    exception of ``known`` (a known bug's type) as :class:`Known`; any other exception
-    propagates and fails the example."""
+def outcome(path: Path, read: Callable[[], Any]) -> Any:
+    """``read()``'s result, or the RecordingError it raised, checked to name ``path``; any other
+    exception propagates and fails the example."""
     with deadline():
         try:
             return read()
         except RecordingError as exc:
             assert exc.path == path and str(path) in str(exc), f"the error does not name {path}: {exc}"
             return exc
-        except known as exc:
-            where = [(Path(f.filename).name, f.name) for f in traceback.extract_tb(exc.__traceback__)]
-            if not any(frame in where for frame in KNOWN_WHERE[known]):
-                raise  # the type of a known bug, from elsewhere: a new bug
-            return Known(exc)
-
-
-#: Exceptions that io/sources.py lets out unworded, each pinned by a strict xfail regression test
-#: (test_known_*) and kept out of the property tests until it is fixed: then delete the entry.
-#: eventcv's decode errors of a slice (EventcvSource._slice); h5py's errors on a damaged file's
-#: metadata (Hdf5Source._setup); NumPy's header parse errors (open_numpy).
-KNOWN = {"eventcv": (ValueError, RuntimeError), "hdf5": (KeyError, RuntimeError, OSError, UnicodeDecodeError),
-         "numpy": (SyntaxError, TokenError, NotImplementedError)}
-#: Where each known bug's exception comes from: only an exception raised through that function is tolerated.
-KNOWN_WHERE = {KNOWN["eventcv"]: [("sources.py", "_slice")], KNOWN["hdf5"]: [("sources.py", "_setup"), ("sources.py", "__init__")],
-               KNOWN["numpy"]: [("sources.py", "_open_numpy")]}
 
 
 # --- mutations ---------------------------------------------------------------------------------
@@ -373,7 +347,7 @@ def test_eventcv_formats_mutated_anywhere_read_or_raise_naming_the_file(events_d
     rel, size = EVENTCV_FILES[which]
     path = scratch / f"any{Path(rel).suffix}"
     path.write_bytes(mutate(_shared(events_dir, rel), ops))
-    outcome(path, lambda: read_events(path, size), KNOWN["eventcv"])
+    outcome(path, lambda: read_events(path, size))
 
 
 @FUZZ
@@ -438,7 +412,7 @@ def h5_bytes() -> bytes:
 def test_hdf5_mutated_anywhere_reads_or_raises_naming_the_file(scratch: Path, ops) -> None:
     path = scratch / "any.h5"
     path.write_bytes(mutate(h5_bytes(), ops))
-    outcome(path, lambda: read_events(path), KNOWN["hdf5"])
+    outcome(path, lambda: read_events(path))
 
 
 @functools.lru_cache(maxsize=None)
@@ -460,37 +434,27 @@ def numpy_bytes(npy: bool) -> bytes:
 def test_numpy_files_mutated_anywhere_read_or_raise_naming_the_file(scratch: Path, ops, npy: bool) -> None:
     path = scratch / ("any.npy" if npy else "any.npz")
     path.write_bytes(mutate(numpy_bytes(npy), ops))
-    outcome(path, lambda: read_events(path, (64, 48)), KNOWN["numpy"])
+    outcome(path, lambda: read_events(path, (64, 48)))
 
 
-# --- the known bugs, pinned: each passes once io/sources.py words these errors ---------------------
+# --- bugs the fuzzing found, each fixed: damaged files are recording errors naming them ----------
 
-def _known(reason: str, raises: Tuple[type, ...]) -> Any:
-    """Strict, and only for the bug's own exception: another failure (or none) fails the test."""
-    return pytest.mark.xfail(strict=True, raises=raises, reason=f"io/sources.py: {reason}")
-
-
-@_known("EventcvSource._slice lets eventcv's ValueError('AEDAT4 LZ4 packet is corrupt') out of a read, unworded", (ValueError,))
-def test_known_a_corrupt_aedat4_packet_is_a_recording_error_naming_the_file(events_dir: Path, tmp_path: Path) -> None:
+def test_a_corrupt_aedat4_packet_is_a_recording_error_naming_the_file(events_dir: Path, tmp_path: Path) -> None:
     path = tmp_path / "corrupt.aedat4"
     path.write_bytes(mutate(_shared(events_dir, "aedat4/tonic_sample_dvxplorer.aedat4"), [("flip", 2342, 1)]))
     with pytest.raises(RecordingError, match="corrupt.aedat4"):
         read_events(path)
 
 
-@_known("Hdf5Source._setup lets h5py's KeyError / RuntimeError / UnicodeDecodeError on damaged metadata out, unworded",
-        (KeyError, RuntimeError, UnicodeDecodeError))
 @pytest.mark.parametrize("at, xor", [(2104, 1), (2110, 1), (50000, 1), (942276, 1), (1448, 224)])  # the last one found by atheris
-def test_known_a_damaged_hdf5_file_is_a_recording_error_naming_the_file(tmp_path: Path, at: int, xor: int) -> None:
+def test_a_damaged_hdf5_file_is_a_recording_error_naming_the_file(tmp_path: Path, at: int, xor: int) -> None:
     path = tmp_path / "damaged.h5"
     path.write_bytes(mutate(h5_bytes(), [("flip", at, xor)]))
     with pytest.raises(RecordingError, match="damaged.h5"):
         read_events(path)
 
 
-@_known("open_numpy lets zipfile's NotImplementedError on a damaged .npz central record out, unworded (found by atheris)",
-        (NotImplementedError,))
-def test_known_an_npz_with_a_damaged_zip_version_is_a_recording_error_naming_the_file(tmp_path: Path) -> None:
+def test_an_npz_with_a_damaged_zip_version_is_a_recording_error_naming_the_file(tmp_path: Path) -> None:
     data = bytearray(numpy_bytes(False))
     data[data.find(b"PK\x01\x02") + 6] = 205  # the first central record's "version needed to extract": 20.5, refused
     path = tmp_path / "damaged.npz"
@@ -511,9 +475,8 @@ def test_a_stated_sensor_size_of_zero_is_a_sensor_size_error_naming_the_file(tmp
         read_events(path)
 
 
-@_known("open_numpy lets np.load's SyntaxError / tokenize.TokenError on a damaged .npy header out, unworded", (SyntaxError, TokenError))
 @pytest.mark.parametrize("old, new", [(b"'x'", b"&x'"), (b"}", b"|")])
-def test_known_a_npy_with_a_damaged_header_is_a_recording_error_naming_the_file(tmp_path: Path, old: bytes, new: bytes) -> None:
+def test_a_npy_with_a_damaged_header_is_a_recording_error_naming_the_file(tmp_path: Path, old: bytes, new: bytes) -> None:
     path = tmp_path / "damaged.npy"
     path.write_bytes(numpy_bytes(True).replace(old, new, 1))
     with pytest.raises(RecordingError, match="damaged.npy"):
@@ -666,12 +629,11 @@ with atheris.instrument_imports():
     import test_fuzz_readers as t
 suffix, size = os.environ["SUFFIX"], eval(os.environ["SIZE"])
 kw = {"time_unit": "us"} if suffix == ".txt" else {}
-known = {".h5": t.KNOWN["hdf5"], ".npy": t.KNOWN["numpy"], ".npz": t.KNOWN["numpy"]}.get(suffix, t.KNOWN["eventcv"])
 path = Path(tempfile.mkdtemp()) / ("f" + suffix)
 
 def one(data):
     path.write_bytes(data)
-    t.outcome(path, lambda: recording.read_events(path, size, **kw), known)
+    t.outcome(path, lambda: recording.read_events(path, size, **kw))
 
 atheris.Setup(sys.argv, one)
 atheris.Fuzz()
@@ -688,7 +650,6 @@ def _atheris_seeds(events_dir: Path) -> List[Tuple[str, Any, bytes]]:
 
 
 @pytest.mark.skipif(os.environ.get("MEGAEVENT_FUZZ") != "1", reason="set MEGAEVENT_FUZZ=1 (and pip install atheris) to run")
-@pytest.mark.xfail(strict=False, reason="io/sources.py: the .h5 target still finds h5py errors let out beyond Hdf5Source._setup")
 def test_atheris_finds_nothing_in_any_reader(events_dir: Path, tmp_path: Path) -> None:
     """libFuzzer-guided mutation of each reader's seed for MEGAEVENT_FUZZ_SECONDS (default 30) each."""
     pytest.importorskip("atheris")

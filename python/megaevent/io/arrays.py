@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import zipfile
 from pathlib import Path
+from tokenize import TokenError
 from typing import Optional, Tuple
 
 import numpy as np
@@ -47,7 +48,9 @@ class ArraySource(Source):
 def open_numpy(path: Path) -> ArraySource:
     try:
         return _open_numpy(path)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+    # SyntaxError/TokenError: np.load parses a .npy header as a Python literal; NotImplementedError:
+    # zipfile meets a damaged .npz's compression or version field.
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, SyntaxError, TokenError, NotImplementedError) as exc:
         if isinstance(exc, RecordingError):
             raise
         raise TruncatedFileError(path, f"NumPy could not read it ({type(exc).__name__}: {exc}); the file is truncated or not a "

@@ -56,7 +56,10 @@ class EventcvSource(Source):
         """eventcv's ``[t0, t1)``, the bounds clamped to int64 (eventcv's type). They are always
         given: eventcv's omitted end is not the end of the file (it drops the events of the last
         TIME words of an EVT 3.0 file), while ``t1_us`` = the int64 maximum reads them all."""
-        rows = self._reader.slice(t0_us=int(max(t0, _START)), t1_us=int(min(t1, _END))).numpy()
+        try:
+            rows = self._reader.slice(t0_us=int(max(t0, _START)), t1_us=int(min(t1, _END))).numpy()
+        except (ValueError, RuntimeError, OSError) as exc:  # eventcv's words for a damaged packet
+            raise RecordingError(self.path, f"eventcv could not decode events {t0}..{t1} µs: {exc}; the file is damaged") from None
         if rows.ndim != 2 or rows.shape[1] != 4 or rows.dtype != np.uint64:
             raise RecordingError(self.path, f"eventcv returned {rows.dtype} {rows.shape}, not (N, 4) uint64 rows")
         return np.ascontiguousarray(rows).view(ECV_DTYPE).reshape(-1)

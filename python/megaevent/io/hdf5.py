@@ -76,6 +76,12 @@ class Hdf5Source(Source):
             raise kind(path, f"h5py cannot open it: {msg}") from None
         try:
             self._setup(time_unit, layout)
+        except RecordingError:
+            self._file.close()
+            raise
+        except (KeyError, RuntimeError, OSError, UnicodeDecodeError, ValueError) as exc:  # h5py on damaged metadata
+            self._file.close()
+            raise RecordingError(path, f"h5py cannot read its layout ({type(exc).__name__}: {exc}); the file is damaged") from None
         except BaseException:
             self._file.close()
             raise
@@ -165,7 +171,7 @@ class Hdf5Source(Source):
     def _t_at(self, i: int) -> int:
         try:
             v = self._tds[i]
-        except OSError as exc:  # a damaged chunk: say which file and where
+        except (OSError, KeyError, RuntimeError, ValueError) as exc:  # a damaged chunk: say which file and where
             raise RecordingError(self.path, f"reading the timestamp of event {i} failed: {exc}") from None
         return int(v["t"] if self._compound is not None else v)
 
@@ -191,14 +197,14 @@ class Hdf5Source(Source):
         if self._compound is not None:
             try:
                 rec = self._compound[i0:i1]
-            except OSError as exc:
+            except (OSError, KeyError, RuntimeError, ValueError) as exc:
                 raise RecordingError(self.path, f"reading events {i0}..{i1} failed: {exc}") from None
             if self.time_unit == "us" and not self._offset_us:
                 return rec
             return structured({"x": rec["x"], "y": rec["y"], "t": self._to_us(rec["t"]), "p": rec["p"]})
         try:
             cols = {k: v[i0:i1] for k, v in self._cols.items()}
-        except OSError as exc:
+        except (OSError, KeyError, RuntimeError, ValueError) as exc:
             raise RecordingError(self.path, f"reading events {i0}..{i1} failed: {exc}") from None
         cols["t"] = self._to_us(cols["t"])
         return structured(cols)
