@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from megaevent import _atomic
+from megaevent import _atomic, _core
 from megaevent._atomic import atomic_file, atomic_path, write_atomic
 
 
 def test_the_temporary_is_a_hidden_part_file_beside_the_target(tmp_path: Path) -> None:
     target = tmp_path / "sub" / "out.bin"
     with atomic_path(target) as tmp:
-        assert tmp.parent == target.parent and re.fullmatch(r"\.out\.bin\.[0-9a-f]{8}\.part", tmp.name), tmp.name
+        assert tmp.parent == target.parent and re.fullmatch(r"\.out\.bin\.\d+-\d+" + re.escape(_core.temp_suffix()), tmp.name), tmp.name
         assert tmp.is_file() and tmp.stat().st_size == 0 and not target.exists()
         tmp.write_bytes(b"whole")
     assert target.read_bytes() == b"whole"

@@ -1,8 +1,10 @@
 """Whole-or-nothing files: the package's Python writers make every output appear by renaming a
 temporary file beside it, so a reader, a rerun or a crash never sees half a file.
 
-The temporary is ``.{name}.{8 hex digits}.part`` in the target's folder (hidden, so folder walks
-skip it; ``megaevent frames`` sweeps these names after a kill). It is created with
+The temporary is the core's (``_core.temp_path``): ``.{name}.{pid}-{n}.megaevent-tmp`` in the
+target's folder, the one naming every writer of the package uses, Rust or Python (hidden, so
+folder walks skip it; ``megaevent convert`` and ``megaevent frames`` sweep these names after a
+kill). It is created with
 ``os.open(..., 0o666)``, so the output gets the mode a plain ``open(path, "wb")`` would give it
 (``0o666`` less the umask), not ``tempfile.mkstemp``'s private 0600, and it is removed on any
 error, KeyboardInterrupt included. A write error that names no file (a full disk, a file too
@@ -11,17 +13,16 @@ large) is raised again naming the target.
 ``fsync=True`` flushes the file to disk before the rename, so the output also survives a power
 cut, not only a crash of the process: for files that are costly to remake (checkpoints,
 indexes). Without it the rename still makes the output whole or absent after a crash.
-
-(The Rust core has its own writer, with the core's temporary names: see ``_core.temp_suffix``.)
 """
 
 from __future__ import annotations
 
 import os
-import secrets
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO, Iterator, Tuple, Union
+
+from . import _core
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -30,7 +31,7 @@ def _create_temp(path: Path) -> Tuple[int, Path]:
     """A new, empty temporary file beside ``path``, opened for writing."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(os, "O_CLOEXEC", 0)
     for _ in range(100):
-        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.part"
+        tmp = Path(_core.temp_path(path))
         try:
             return os.open(tmp, flags, 0o666), tmp
         except FileExistsError:

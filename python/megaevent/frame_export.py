@@ -29,12 +29,13 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from . import _lock
+from . import _core, _lock
 from ._checks import PERCENTILE
 
 CSV_NAME, PART_NAME, MANIFEST_NAME = "frames.csv", "frames.csv.part", "manifest.json"
 # Held (flock) by the run writing into OUT, removed when it ends: one run per OUT at a time.
 LOCK_NAME = ".megaevent-frames.lock"
+_TEMP = _core.temp_suffix()  # of _atomic's temporaries, swept when a set is replaced
 #: Where an overwrite writes the new export until it is complete.
 STAGING_NAME = ".megaevent-frames.new"
 #: The replaced export's manifest, moved into the staging folder while the new export moves in.
@@ -178,12 +179,12 @@ def _remove_set(folder: Path, csvs: List[Path], exts: Tuple[str, ...]) -> None:
             f = folder / f"{n:06d}.{ext}"
             if f.is_file() and not f.is_symlink():
                 f.unlink()
-            for tmp in folder.glob(f".{n:06d}.{ext}.*.part"):
+            for tmp in folder.glob(f".{n:06d}.{ext}.*{_TEMP}"):
                 if tmp.is_file() and not tmp.is_symlink():
                     tmp.unlink()
     for c in csvs:
         c.unlink(missing_ok=True)
-    for tmp in folder.glob(f".{CSV_NAME}.*.part"):
+    for tmp in folder.glob(f".{CSV_NAME}.*{_TEMP}"):
         if tmp.is_file() and not tmp.is_symlink():
             tmp.unlink()
 
@@ -215,7 +216,7 @@ def _move_in(out: Path) -> None:
     for name, csvs in old_sets.items():
         if name not in new_names or (stage / name / CSV_NAME).is_file():
             _remove_set(out / name, csvs, exts)  # type: ignore[arg-type]
-    for tmp in out.glob(f".{MANIFEST_NAME}.*.part"):
+    for tmp in out.glob(f".{MANIFEST_NAME}.*{_TEMP}"):
         if tmp.is_file() and not tmp.is_symlink():
             tmp.unlink()
     for name in new_names:

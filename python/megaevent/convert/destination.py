@@ -39,7 +39,7 @@ def scan_outputs(dst: Path) -> Tuple[set, List[Tuple[str, Path]]]:
 def _temp_beside(path: Path) -> Path:
     """The temporary name of a file this process writes whole and renames onto ``path`` (swept
     like the core's temporaries if a kill leaves it)."""
-    return path.with_name(f".{path.name}.{os.getpid()}-0{_core.temp_suffix()}")
+    return Path(_core.temp_path(path))
 
 
 def _os_reason(e: OSError) -> str:

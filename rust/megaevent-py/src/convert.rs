@@ -213,6 +213,14 @@ pub fn temp_stem(name: std::ffi::OsString) -> std::ffi::OsString {
     convert::temp_stem(&name)
 }
 
+/// The temporary name, beside `path`, of a file written whole and renamed onto it:
+/// `.{stem}.{pid}-{n}` and [`temp_suffix`], `n` counted by the core so that the core's writers
+/// and the package's Python ones never pick the same name.
+#[pyfunction]
+pub fn temp_path(path: std::path::PathBuf) -> std::path::PathBuf {
+    convert::temp_path(&path)
+}
+
 fn rgb_array<'py>(py: Python<'py>, img: RgbImage) -> PyResult<Bound<'py, PyUntypedArray>> {
     let shape = [img.height, img.width, 3];
     Ok(PyArray1::from_vec(py, img.data).reshape(shape)?.into_any().cast_into::<PyUntypedArray>()?)

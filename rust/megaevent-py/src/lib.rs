@@ -57,6 +57,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(convert::convert_stages, m)?)?;
     m.add_function(wrap_pyfunction!(convert::temp_suffix, m)?)?;
     m.add_function(wrap_pyfunction!(convert::temp_stem, m)?)?;
+    m.add_function(wrap_pyfunction!(convert::temp_path, m)?)?;
     m.add_function(wrap_pyfunction!(convert::decode_image, m)?)?;
     m.add_function(wrap_pyfunction!(convert::resize_image, m)?)?;
     m.add_function(wrap_pyfunction!(convert::encode_png, m)?)?;
