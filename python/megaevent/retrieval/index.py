@@ -33,12 +33,9 @@ _MAGIC = b"MEGAEVENT-INDEX1"
 _CHUNK_BYTES = 32 << 20  # build chunks also stay under this, so the mapped pages of one chunk add little
 _MARGIN = 16  # extra candidates fetched from faiss so that ties across the k-th place can be ordered
 # One or two queries skip faiss: below 20 queries its flat search gives each query one thread and
-# its own pass over the database, so a single query runs on one core at ~1/3 of the bandwidth, while
-# NumPy's sgemv reads it on both cores. Interleaved A/B on the shared 2-core VM, 20,000 x 8448,
-# medians of 21: 1 query NumPy 54 ms vs faiss 132, 2: 123 vs 149, 3: 197 vs 216, 4: 287 vs 161. A
-# blocked NumPy sgemm for 4-64 queries beat faiss on a quiet VM (54 vs 75 ms at 4) but lost 2-4x
-# under load (648 vs 147 at 4): its many short BLAS calls wait on threads other jobs delay.
+# its own pass over the database, while exact_search reads it once on every core (benches/NOTES.md).
 _SMALL_BATCH = 2
+_RESCORE_QUERIES = 32
 _RECALL_ROWS = 1000
 
 Source = Union[np.ndarray, str, "os.PathLike[str]"]
@@ -290,18 +287,33 @@ class Index:
     def search(self, queries: object, k: int) -> Tuple[np.ndarray, np.ndarray]:
         """Top-k of each query: (float32 scores (Q, k), int64 ids (Q, k)), best first, ties to the lower id.
 
-        Approximate kinds return approximate scores; where they find fewer than k rows the rest are id -1.
+        fp16 and ivfpq return their codes' approximate scores, hnsw the exact scores of the rows its
+        graph search found; where an approximate kind finds fewer than k rows the rest are id -1.
         """
         q, k = self._check_queries(queries, k)
         n = self.ntotal
         if self.kind == "flat" and len(q) <= _SMALL_BATCH:
             return exact_search(self._exact_rows(), q, k)
         fetch = min(n, k + _MARGIN)
-        d, i, redo = order(*self._index.search(q, fetch), k, n)
+        d, i, redo = order(*self._candidates(q, fetch), k, n)
         while len(redo):  # a tie run longer than the margin: fetch twice as many for those queries
             fetch = min(n, 2 * fetch)
-            d[redo], i[redo], again = order(*self._index.search(q[redo], fetch), k, n)
+            d[redo], i[redo], again = order(*self._candidates(q[redo], fetch), k, n)
             redo = redo[again]
+        return d, i
+
+    def _candidates(self, q: np.ndarray, fetch: int) -> Tuple[np.ndarray, np.ndarray]:
+        """faiss's ``fetch`` best of each query. HNSW's scores are rescored from the stored rows:
+        faiss scores a graph's neighbours four at a time, with other rounding than one at a time,
+        so the score of a row would depend on the path the search took, and so on how the graph
+        was added (an ulp apart between a memory-mapped build in chunks and one of the array)."""
+        d, i = self._index.search(q, fetch)
+        if self.kind == "hnsw":
+            rows, found = self._exact_rows(), i >= 0
+            for a in range(0, len(q), _RESCORE_QUERIES):  # bounded memory: 32 queries' candidate rows
+                b = slice(a, a + _RESCORE_QUERIES)
+                exact = np.einsum("qkd,qd->qk", rows[np.where(found[b], i[b], 0)], q[b])
+                d[b] = np.where(found[b], exact, d[b])
         return d, i
 
     def agreement(self, queries: object, k: int = 10, *, database: Optional[Source] = None) -> Dict[str, float]:
