@@ -6,6 +6,7 @@ mod columns;
 mod convert;
 mod error;
 mod evt2;
+mod evt3;
 mod frames;
 mod i2e;
 mod params;
@@ -43,6 +44,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(i2e::i2e_frames, m)?)?;
     m.add_class::<evt2::Evt2Index>()?;
     m.add_function(wrap_pyfunction!(evt2::evt2_read, m)?)?;
+    m.add_class::<evt3::Evt3Index>()?;
+    m.add_function(wrap_pyfunction!(evt3::evt3_read, m)?)?;
     m.add_class::<convert::CancelFlag>()?;
     m.add_class::<convert::ConvertOptions>()?;
     m.add_function(wrap_pyfunction!(convert::convert_batch, m)?)?;
