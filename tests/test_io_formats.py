@@ -155,16 +155,16 @@ def test_aedat4_without_any_data_table_still_reads_its_whole_packets(tmp_path: P
 # RAW and bags whose payload starts with '%' --------------------------------------------------
 
 
-def test_raw_payload_starting_with_percent_after_end_is_refused_not_misdecoded(tmp_path: Path, events_dir: Path):
+def test_raw_payload_starting_with_percent_after_end_is_decoded_from_its_first_byte(tmp_path: Path, events_dir: Path):
     src = events_dir / "prophesee_evt3/expelliarmus_evt3_pedestrians_5000.raw"
     data = src.read_bytes()
     n = read_raw_header(src).header_bytes
     (tmp_path / "end.raw").write_bytes(data[:n] + b"% end\n" + data[n:])
     np.testing.assert_array_equal(read_events(tmp_path / "end.raw", (1280, 720))[0], read_events(src, (1280, 720))[0])
-    # 0x0025 is an EVT 3.0 EVT_ADDR_Y word (no event), but its first byte is '%'.
+    # 0x0025 is an EVT 3.0 EVT_ADDR_Y word (no event), but its first byte is '%': eventcv read it as
+    # one more header line; the core's decoder starts at the payload the header parser found.
     (tmp_path / "pct.raw").write_bytes(data[:n] + b"% end\n" + b"\x25\x00" + data[n:])
-    with pytest.raises(UnsupportedFormatError, match=r"pct.raw: .*starts with a '%' byte"):
-        read_events(tmp_path / "pct.raw", (1280, 720))
+    np.testing.assert_array_equal(read_events(tmp_path / "pct.raw", (1280, 720))[0], read_events(src, (1280, 720))[0])
 
 
 def _raw_with_long_header(src: Path, length: int, end: bool) -> bytes:

@@ -46,16 +46,25 @@ class Evt2Source(Source):
             self._file = open(path, "rb", buffering=0)  # type: ignore[assignment]
         except OSError as exc:
             raise RecordingError(path, f"could not open it: {exc}") from None
-        self._index = _core.Evt2Index()
+        self._index = self._new_index()
         try:
             with self._lock:
                 for start in range(0, header.payload_bytes, INDEX_CHUNK):
-                    self._index.extend(self._payload(start, min(INDEX_CHUNK, header.payload_bytes - start)))
+                    self._extend(self._payload(start, min(INDEX_CHUNK, header.payload_bytes - start)))
             self._buf = np.zeros(0, np.uint8)  # the index's chunk; reads keep a buffer their own size
         except BaseException:
             self.close()
             raise
         self.n_events: Optional[int] = int(self._index.events)
+
+    # What the EVT 3.0 source (:mod:`megaevent.io.evt3`) replaces.
+    def _new_index(self):  # type: ignore[no-untyped-def]
+        return _core.Evt2Index()
+
+    def _extend(self, chunk: np.ndarray) -> None:
+        self._index.extend(chunk)
+
+    _decode = staticmethod(_core.evt2_read)
 
     def _payload(self, start: int, n: int) -> np.ndarray:
         """The ``n`` payload bytes from ``start``, read into the kept buffer (under the lock); a
@@ -88,7 +97,7 @@ class Evt2Source(Source):
         return int(self._index.first_t), int(self._index.last_t)
 
     def read(self, t0: int, t1: int) -> np.ndarray:
-        # EVT 2.0 times stay below 2^34 µs, so clamping to int64 loses no event.
+        # EVT 2.0 and 3.0 times stay far below 2^63 µs, so clamping to int64 loses no event.
         lo, hi = max(int(t0), _START), min(int(t1), _END)
         if hi <= lo or not self.n_events:
             return np.zeros(0, EVENT_DTYPE)
@@ -96,7 +105,7 @@ class Evt2Source(Source):
         with self._lock:
             chunk = self._payload(start, stop - start)
             try:
-                records = _core.evt2_read(chunk, self._index, first, lo, hi)
+                records = self._decode(chunk, self._index, first, lo, hi)
             except ValueError as exc:  # bytes that no longer match the index: rewritten in place
                 raise RecordingError(self.path, f"{exc}; reopen it") from None
         return records.view(EVENT_DTYPE)

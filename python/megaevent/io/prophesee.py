@@ -1,5 +1,5 @@
-"""Prophesee's files: RAW (EVT 2.0 decoded by the Rust core, :mod:`megaevent.io.evt2`; EVT 3.0 by
-eventcv) and DAT (CD events, by eventcv). The header says which encoding and sensor it is."""
+"""Prophesee's files: RAW (EVT 2.0 and 3.0 decoded by the Rust core, :mod:`megaevent.io.evt2` and
+:mod:`megaevent.io.evt3`) and DAT (CD events, by eventcv). The header says which encoding and sensor it is."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from .base import Source
 from .errors import UnsupportedFormatError
 from .eventcv_source import EventcvSource
 from .evt2 import Evt2Source
-from .headers import read_dat_header, read_raw_header
+from .evt3 import Evt3Source
+from .headers import RawHeader, read_dat_header, read_raw_header
 
 
 def open_raw(path: Path) -> Source:
@@ -18,6 +19,13 @@ def open_raw(path: Path) -> Source:
         raise UnsupportedFormatError(path, "EVT 2.1 is not decoded by eventcv; convert the file to EVT 3.0 with Metavision")
     if header.encoding == "evt2":
         return Evt2Source(path, header)
+    if header.encoding == "evt3":
+        return Evt3Source(path, header)
+    return _eventcv_raw(path, header)
+
+
+def _eventcv_raw(path: Path, header: RawHeader) -> Source:
+    """An encoding the core does not decode, through eventcv."""
     if "end" in header.fields and header.payload_bytes:
         with open(path, "rb") as f:
             f.seek(header.header_bytes)
@@ -38,4 +46,3 @@ def open_raw(path: Path) -> Source:
 def open_dat(path: Path) -> EventcvSource:
     header = read_dat_header(path)
     return EventcvSource(path, "dat", header.geometry, n_events=header.n_events)
-
