@@ -2,14 +2,17 @@
 
     python benches/bench_recordings.py [--seconds 60] [--reps accumulate,histogram] [--keep]
 
-The EVT 2.0 sample (``prophesee_evt2/sparklers_evt2.raw``, 96 ms, 640 x 480) and the AEDAT 4.0
-sample (``aedat4/aestream_sample_davis346.aedat4``, 130 ms, 346 x 260) of ../shared/data/events
-are looped to about ``--seconds`` of recording and written to temporary files: the EVT 2.0 one
-word by word (its TIME_HIGH words shifted, so the file is a valid longer recording), the AEDAT
-4.0 one through eventcv's writer. Then, on the same file and in the same run:
+The EVT 2.0 sample (``prophesee_evt2/sparklers_evt2.raw``, 96 ms, 640 x 480), the two EVT 3.0
+samples (``prophesee_evt3/``: pedestrians, 45 ms, and sample, 9 ms but 25 M events/s, 1280 x 720)
+and the AEDAT 4.0 sample (``aedat4/aestream_sample_davis346.aedat4``, 130 ms, 346 x 260) of
+../shared/data/events are looped to about ``--seconds`` of recording (the dense EVT 3.0 sample
+to at most ``--evt3-mib``) and written to temporary files: the EVT ones word by word (their
+TIME_HIGH words shifted, so the file is a valid longer recording; EVT 3.0's wrap every 2^24 µs
+as a camera's do), the AEDAT 4.0 one through eventcv's writer. Then, on the same file and in
+the same run:
 
 * megaevent: ``EventRecording.iter_windows(50 ms, rep)`` — the Rust core decodes the EVT 2.0
-  file's range of each batch (eventcv decodes the AEDAT 4.0 one), the Rust kernels render a batch
+  and 3.0 files' range of each batch (eventcv decodes the AEDAT 4.0 one), the Rust kernels render a batch
   of windows (up to 32, at most about 2 M events) per ``render_table`` call;
 * eventcv: ``eventcv.open(path, dt_ms=50, repr=...)``, rendered 32 frames per ``batch()`` call
   (accumulate is eventcv's ``redblue``, countmask its ``countmask``, histogram its ``polarity``,
@@ -23,6 +26,7 @@ the figures belong in notes.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import tempfile
@@ -36,24 +40,47 @@ SHARED = Path(os.environ.get("MEGAEVENT_SHARED", ROOT.parent / "shared")) / "dat
 EVENTCV_REPR = {"accumulate": "redblue", "countmask": "countmask", "histogram": "polarity", "voxel": "voxel"}
 
 
-def loop_evt2(src: Path, dst: Path, seconds: float) -> int:
-    """Repeats an EVT 2.0 payload, adding the span to every TIME_HIGH word (one unit = 64 µs)."""
+def _raw_words(src: Path, dtype: str):
+    """``src``'s '%' header and its payload as words."""
     data = src.read_bytes()
     pos = 0
     while data[pos:pos + 1] == b"%":
         pos = data.index(b"\n", pos) + 1
-    words = np.frombuffer(data[pos:], "<u4")
-    high = (words >> 28) == 0x8
-    base = (words[high] & 0x0FFFFFFF).astype(np.int64)
-    span = int(base[-1] - base[0]) + 1
-    copies = int(np.ceil(seconds * 1e6 / (span * 64)))
+    return data[:pos], np.frombuffer(data[pos:], dtype)
+
+
+def _write_copies(dst: Path, head: bytes, words: np.ndarray, shift: int, base: np.ndarray, span: int, copies: int) -> int:
+    """``head`` then ``copies`` copies of ``words``, copy k's TIME_HIGH words (type 8, data below
+    bit ``shift``) holding ``base + k * span``."""
+    high = (words >> shift) == 0x8
+    mask = (1 << shift) - 1
     with open(dst, "wb") as f:
-        f.write(data[:pos])
+        f.write(head)
         for k in range(copies):
             out = words.copy()
-            out[high] = (0x8 << 28) | ((base + k * span) & 0x0FFFFFFF).astype(np.uint32)
+            out[high] = (0x8 << shift) | ((base + k * span) & mask).astype(words.dtype)
             f.write(out.tobytes())
     return copies
+
+
+def loop_evt2(src: Path, dst: Path, seconds: float) -> int:
+    """Repeats an EVT 2.0 payload, adding the span to every TIME_HIGH word (one unit = 64 µs)."""
+    head, words = _raw_words(src, "<u4")
+    base = (words[(words >> 28) == 0x8] & 0x0FFFFFFF).astype(np.int64)
+    span = int(base[-1] - base[0]) + 1
+    return _write_copies(dst, head, words, 28, base, span, int(np.ceil(seconds * 1e6 / (span * 64))))
+
+
+def loop_evt3(src: Path, dst: Path, seconds: float, max_bytes: int = 1 << 62) -> int:
+    """Repeats an EVT 3.0 payload from its first TIME_HIGH, adding the span to every TIME_HIGH
+    word (one unit = 4096 µs, 12 bits that wrap)."""
+    head, words = _raw_words(src, "<u2")
+    words = words[int(np.flatnonzero((words >> 12) == 0x8)[0]):]  # what precedes it would join the last copy
+    th = (words[(words >> 12) == 0x8] & 0xFFF).astype(np.int64)
+    base = th + 4096 * np.concatenate([[0], np.cumsum(np.diff(th) <= -4085)])  # the sample's own wraps
+    span = int(base[-1] - base[0]) + 1
+    copies = max(1, min(int(np.ceil(seconds * 1e6 / (span * 4096))), max_bytes // words.nbytes))
+    return _write_copies(dst, head, words, 12, base, span, copies)
 
 
 def loop_aedat4(src: Path, dst: Path, seconds: float) -> int:
@@ -115,6 +142,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="recording length after looping (default: %(default)s)")
     ap.add_argument("--reps", default="accumulate,histogram", help=f"comma-separated, of {sorted(EVENTCV_REPR)}")
     ap.add_argument("--repeat", type=int, default=2, help="best of this many runs per path, interleaved (default: %(default)s)")
+    ap.add_argument("--evt3-mib", type=float, default=200.0, help="the dense EVT 3.0 sample's looped size cap (default: %(default)s)")
+    ap.add_argument("--only", default="", help="comma-separated words; run only the inputs whose label holds one (e.g. EVT3)")
     ap.add_argument("--keep", action="store_true", help="keep the looped files (printed)")
     args = ap.parse_args()
     if not SHARED.is_dir():
@@ -122,8 +151,13 @@ def main() -> int:
         return 2
     reps = [r.strip() for r in args.reps.split(",") if r.strip()]
     tmp = Path(tempfile.mkdtemp(prefix="megaevent-bench-"))
+    dense = functools.partial(loop_evt3, max_bytes=int(args.evt3_mib * 2**20))
     inputs = [("EVT 2.0 sparklers", SHARED / "prophesee_evt2/sparklers_evt2.raw", tmp / "looped.raw", loop_evt2, (640, 480)),
+              ("EVT3 pedestrians", SHARED / "prophesee_evt3/expelliarmus_evt3_pedestrians_5000.raw", tmp / "ped3.raw", loop_evt3, (1280, 720)),
+              ("EVT3 sample (dense)", SHARED / "prophesee_evt3/expelliarmus_evt3_sample.raw", tmp / "dense3.raw", dense, (1280, 720)),
               ("AEDAT 4.0 davis346", SHARED / "aedat4/aestream_sample_davis346.aedat4", tmp / "looped.aedat4", loop_aedat4, (346, 260))]
+    only = [w.strip() for w in args.only.split(",") if w.strip()]
+    inputs = [i for i in inputs if not only or any(w in i[0] for w in only)]
     print(f"{os.cpu_count()} CPUs; looping the samples to about {args.seconds:.0f} s in {tmp}")
     try:
         for label, src, dst, loop, size in inputs:

@@ -205,7 +205,7 @@ def test_edge_words_decode_as_eventcv_decodes_them(tmp_path: Path):
 # Range reads and threads ---------------------------------------------------------------------
 
 def test_range_reads_equal_filtering_the_full_read(tmp_path: Path):
-    words, _ = generated(seed=3, n_rows=400_000)  # several 128 Ki-word blocks
+    words, _ = generated(seed=3, n_rows=400_000)  # several 32 Ki-word blocks
     # A TIME_HIGH that falls back less than a wrap: times step back, so block bounds overlap.
     at = len(words) // 2
     last = int(words[:at][(words[:at] >> 12) == 0x8][-1]) & 0xFFF

@@ -1,7 +1,7 @@
 """Prophesee RAW EVT 3.0 (NYC-Event-VPR's format, the EVK4's), decoded by the Rust core.
 
 The EVT 2.0 source's design (:mod:`megaevent.io.evt2`): opening reads the payload once in
-64 MiB chunks to index it (the decoder state, the event count and the time bounds every 128 Ki
+64 MiB chunks to index it (the decoder state, the event count and the time bounds every 32 Ki
 words); a range read then reads only the blocks that can hold it and decodes them in parallel
 into :data:`megaevent.events.EVENT_DTYPE` records. The decoding is eventcv's, event for event
 (see ``megaevent_core::formats::evt3``): words before the first TIME_HIGH are ignored, the 24-bit
@@ -22,7 +22,7 @@ from .evt2 import Evt2Source
 
 class Evt3Source(Evt2Source):
     """The source of EVT 3.0 files: :class:`~megaevent.io.evt2.Evt2Source` with the EVT 3.0 index
-    and decoder (its 64 MiB index chunks are whole blocks of 128 Ki 2-byte words too)."""
+    and decoder (its 64 MiB index chunks are whole blocks of 32 Ki 2-byte words too)."""
 
     format = "evt3"
 

@@ -23,7 +23,7 @@ impl Evt3Index {
     }
 
     /// Indexes the payload's next bytes (uint8); every chunk but the last holds whole blocks
-    /// of 128 Ki words. A damaged payload raises ValueError and leaves the index as it was.
+    /// of 32 Ki words. A damaged payload raises ValueError and leaves the index as it was.
     fn extend(&mut self, py: Python<'_>, chunk: PyReadonlyArray1<'_, u8>) -> PyResult<()> {
         let bytes = chunk.as_slice()?;
         let index = &mut self.0;

@@ -28,8 +28,10 @@ use crate::error::{Error, Result};
 use crate::formats::evt2::RECORD_BYTES;
 use rayon::prelude::*;
 
-/// Words per block of the index: 256 KiB of payload, decoded by one task.
-pub const BLOCK_WORDS: usize = 1 << 17;
+/// Words per block of the index: 64 KiB of payload, decoded by one task. Smaller than EVT 2.0's
+/// blocks: a window's read decodes its two end blocks whole (and counts them first), and a dense
+/// EVT 3.0 block holds three times the events of an EVT 2.0 block of the same bytes.
+pub const BLOCK_WORDS: usize = 1 << 15;
 
 const ADDR_Y: u16 = 0x0;
 const ADDR_X: u16 = 0x2;
