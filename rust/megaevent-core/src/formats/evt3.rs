@@ -96,12 +96,19 @@ enum Bad {
 #[inline(always)]
 fn step(s: &mut State, w: u16, mut f: impl FnMut(i64, u32, u16, u8)) -> std::result::Result<(), Bad> {
     let d = w & 0xFFF;
+    // The commonest words first, as tests: a jump table's one indirect branch mispredicts more.
+    if w >> 12 == ADDR_X && s.base != NO_TIME {
+        f(s.t, (d & 0x7FF) as u32, s.y, (d >> 11) as u8);
+        return Ok(());
+    }
+    if w >> 12 == ADDR_Y && s.base != NO_TIME {
+        s.y = d & 0x7FF;
+        return Ok(());
+    }
     if s.base == NO_TIME && w >> 12 != TIME_HIGH {
         return if defined(w >> 12) { Ok(()) } else { Err(Bad::Undefined(w >> 12)) };
     }
     match w >> 12 {
-        ADDR_Y => s.y = d & 0x7FF,
-        ADDR_X => f(s.t, (d & 0x7FF) as u32, s.y, (d >> 11) as u8),
         VECT_BASE_X => {
             s.x = (d & 0x7FF) as u32;
             s.p = (d >> 11) as u8;
@@ -197,10 +204,9 @@ struct Effect {
     wraps: i64,
     /// The last TIME_LOW after the last TIME_HIGH (after the block's start if it has none).
     low: Option<u16>,
-    /// The moves of the whole block, and of its words from its first TIME_HIGH on (those that
-    /// count when the block starts before any TIME_HIGH).
+    /// The moves of the whole block (see [`moves_from_high`] for a block that starts before any
+    /// TIME_HIGH).
     whole: Moves,
-    from_high: Moves,
     /// The word index (in the block) of the first word of an undefined type, with the type.
     undefined: Option<(usize, u16)>,
 }
@@ -209,16 +215,11 @@ fn effect(words: impl Iterator<Item = u16>) -> Effect {
     let mut e = Effect::default();
     for (i, w) in words.enumerate() {
         let d = w & 0xFFF;
-        e.whole.word(w);
-        e.from_high.word(w);
         match w >> 12 {
             TIME_LOW => e.low = Some(d),
             TIME_HIGH => {
                 match e.first_high {
-                    None => {
-                        e.first_high = Some(d);
-                        e.from_high = Moves::default();
-                    }
+                    None => e.first_high = Some(d),
                     Some(_) => e.wraps += (e.last_high >= d && e.last_high - d >= WRAP_FALL) as i64,
                 }
                 e.last_high = d;
@@ -227,15 +228,24 @@ fn effect(words: impl Iterator<Item = u16>) -> Effect {
             k if !defined(k) => {
                 e.undefined.get_or_insert((i, k));
             }
-            _ => {}
+            _ => e.whole.word(w),
         }
     }
     e
 }
 
+/// The moves of a block's words from its first TIME_HIGH on: those that count when the block
+/// starts before any TIME_HIGH (once a file, so not summed in [`effect`]).
+fn moves_from_high(words: impl Iterator<Item = u16>) -> Moves {
+    let mut m = Moves::default();
+    words.skip_while(|w| w >> 12 != TIME_HIGH).for_each(|w| m.word(w));
+    m
+}
+
 impl Effect {
-    /// The state after the block, from state `s` at its start.
-    fn apply(&self, mut s: State) -> State {
+    /// The state after the block, from state `s` at its start; `from_high` gives the block's
+    /// [`moves_from_high`], needed when `s` is before any TIME_HIGH.
+    fn apply(&self, mut s: State, from_high: impl FnOnce() -> Moves) -> State {
         let Some(first) = self.first_high else {
             if s.base != NO_TIME {
                 self.whole.apply(&mut s);
@@ -244,7 +254,7 @@ impl Effect {
             return s;
         };
         match s.base {
-            NO_TIME => self.from_high.apply(&mut s),
+            NO_TIME => from_high().apply(&mut s),
             _ => self.whole.apply(&mut s),
         }
         let base = next_base(s.base, first);
@@ -348,7 +358,7 @@ impl Index {
             if let Some((i, k)) = e.undefined {
                 return Err(self.bad(b * BLOCK_WORDS + i, Bad::Undefined(k)));
             }
-            s = e.apply(s);
+            s = e.apply(s, || moves_from_high(view.block(b)));
             states.push(s);
         }
         let census: Vec<Census> = blocks
