@@ -1,6 +1,5 @@
 //! Event file formats the core reads or writes: Prophesee EVT 2.0 and 3.0 payloads ([`evt2`],
-//! [`evt3`]) and
-//! `.npz` event archives ([`npz`]).
+//! [`evt3`]) and `.npz` event archives ([`npz`]).
 
 pub mod evt2;
 pub mod evt3;
