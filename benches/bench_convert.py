@@ -1,7 +1,7 @@
 """End-to-end dataset conversion: 640 x 480 JPEGs to 224 x 224 accumulate PNGs (published I2E),
 through ``megaevent.convert.convert`` exactly as ``megaevent convert`` runs it.
 
-    python benches/bench_convert.py [--images 800] [--workers 0] [--quick]
+    python -m benches.bench_convert [--images 800] [--workers 0] [--quick]
 
 Prints images/s of the whole run (walk, plan, Rust batches, manifest) and the time per image of
 each stage measured inside the core: read, decode, resize, I2E, render, encode, write. Each stage

@@ -7,8 +7,8 @@ workers do it: ``EventRecording.iter_windows`` (Rust kernels) then the model's p
 run, the MegaEvent forward on the same machine at batch 16, ViT/S and ViT/B, 2 threads. The
 ratio says how many workers keep one forward busy; below 1 rendering is the bottleneck.
 
-    python benches/bench_eval.py                 # both sensors, ViT/S and ViT/B
-    python benches/bench_eval.py --quick         # ViT/S only, fewer repeats
+    python -m benches.bench_eval                 # both sensors, ViT/S and ViT/B
+    python -m benches.bench_eval --quick         # ViT/S only, fewer repeats
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Event-frame throughput: megaevent vs a plain NumPy implementation vs eventcv, in one run.
 
-    python benches/bench_frames.py [--quick]
+    python -m benches.bench_frames [--quick]
 
 (a) one frame of 2 M events on a 1280 x 720 sensor, (a') one of 10,000 events on the same
 sensor; (b) every 50 ms window of a 60 s 346 x 260 stream at 1 M events/s (1,200 frames);
@@ -21,10 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-import reference as ref  # noqa: E402  (the NumPy implementation the tests use)
-
-from megaevent import frames  # noqa: E402
+from megaevent import frames
+from tests import reference as ref  # the NumPy implementation the tests use
 from megaevent.events import make_events  # noqa: E402
 
 try:

@@ -2,7 +2,7 @@
 the reference's convolution form) against megaevent's kernels for each output form, at
 224 x 224 and 322 x 322, batch 64.
 
-    python benches/bench_i2e.py [--threads 2] [--batch 64] [--repeat 7] [--json out.json]
+    python -m benches.bench_i2e [--threads 2] [--batch 64] [--repeat 7] [--json out.json]
 
 Thread count applies to both sides (``RAYON_NUM_THREADS`` and ``torch.set_num_threads``); it
 is set before megaevent is imported. Each figure is the median over ``--repeat`` timed batches

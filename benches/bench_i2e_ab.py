@@ -2,7 +2,7 @@
 (accumulate frames, published and saccade variants), one batch per build in turn, the order
 reversed every round so drift on a shared machine falls on every build alike.
 
-    python benches/bench_i2e_ab.py OLD=path/to/old_core.so [NAME=other.so ...] [--rounds 15]
+    python -m benches.bench_i2e_ab OLD=path/to/old_core.so [NAME=other.so ...] [--rounds 15]
 
 The build on ``PYTHONPATH`` (``megaevent._core``) runs as ``new``; every ``NAME=path`` is a copy
 of ``lib_core.so`` from another build, loaded under its own module name. Prints each build's
@@ -20,7 +20,6 @@ import sys
 import time
 
 os.environ.setdefault("RAYON_NUM_THREADS", "2")
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 ROUNDS = int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 15
 OTHERS = [a.split("=", 1) for a in sys.argv[1:] if "=" in a]
 sys.argv = sys.argv[:1]  # bench_i2e parses its own arguments on import
@@ -28,7 +27,7 @@ sys.argv = sys.argv[:1]  # bench_i2e parses its own arguments on import
 import numpy as np  # noqa: E402
 
 import megaevent.i2e as i2e  # noqa: E402
-from bench_i2e import photographs  # noqa: E402
+from benches.bench_i2e import photographs  # noqa: E402
 from megaevent import _core as new  # noqa: E402
 
 

@@ -8,10 +8,10 @@ too: the machine is shared), split into backbone (ViT), aggregator (SALAD incl. 
 projection (Linear + L2). The 1-minute load average is recorded with each run. Random weights:
 a dense network's speed does not depend on their values.
 
-    python benches/bench_model.py                      # all four configurations, 2 threads
-    python benches/bench_model.py --threads 2 --json bench.json
-    python benches/bench_model.py --one vitb14 16      # a single configuration
-    OMP_WAIT_POLICY=PASSIVE python benches/bench_model.py   # when other jobs share the cores
+    python -m benches.bench_model                      # all four configurations, 2 threads
+    python -m benches.bench_model --threads 2 --json bench.json
+    python -m benches.bench_model --one vitb14 16      # a single configuration
+    OMP_WAIT_POLICY=PASSIVE python -m benches.bench_model   # when other jobs share the cores
 """
 
 from __future__ import annotations

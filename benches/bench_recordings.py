@@ -1,6 +1,6 @@
 """Rendering every 50 ms window of a real recording: megaevent.io vs eventcv's own reader, one run.
 
-    python benches/bench_recordings.py [--seconds 60] [--reps accumulate,histogram] [--keep]
+    python -m benches.bench_recordings [--seconds 60] [--reps accumulate,histogram] [--keep]
 
 The EVT 2.0 sample (``prophesee_evt2/sparklers_evt2.raw``, 96 ms, 640 x 480), the two EVT 3.0
 samples (``prophesee_evt3/``: pedestrians, 45 ms, and sample, 9 ms but 25 M events/s, 1280 x 720)

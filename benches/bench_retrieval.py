@@ -14,9 +14,9 @@ Peers run in one process, interleaved in a fresh random order each repeat; media
   ``ru_maxrss`` starts from its parent's peak at the fork) relative to the database's bytes;
 * fp16 and ivfpq beside exact (each in its own process): build, search, recall@1 against exact.
 
-    python benches/bench_retrieval.py --size small             # 20,000 x 1024, quick check
-    python benches/bench_retrieval.py --size brisbane --json b.json
-    python benches/bench_retrieval.py --size springfield        # 132,569 x 8448: ~10 GB RAM, 5 GB in --dir
+    python -m benches.bench_retrieval --size small             # 20,000 x 1024, quick check
+    python -m benches.bench_retrieval --size brisbane --json b.json
+    python -m benches.bench_retrieval --size springfield        # 132,569 x 8448: ~10 GB RAM, 5 GB in --dir
 """
 
 from __future__ import annotations

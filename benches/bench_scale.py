@@ -2,9 +2,9 @@
 window by window, and a folder of many small images through ``megaevent convert``, with the
 wall time, the throughput and the peak RSS of each child process.
 
-    python benches/bench_scale.py                         # 1 and 4 GB .raw; 10k and 100k images
-    python benches/bench_scale.py --raw-gb 30 --images 1000000 --dir /big/scratch
-    python benches/bench_scale.py --only raw --raw-gb 8 --keep
+    python -m benches.bench_scale                         # 1 and 4 GB .raw; 10k and 100k images
+    python -m benches.bench_scale --raw-gb 30 --images 1000000 --dir /big/scratch
+    python -m benches.bench_scale --only raw --raw-gb 8 --keep
 
 (a) The EVT 2.0 sample (``prophesee_evt2/sparklers_evt2.raw``, 96 ms, 640 x 480) is looped word
 by word, its TIME_HIGH words shifted, until the file has ``--raw-gb`` GB (a valid recording at the

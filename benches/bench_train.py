@@ -1,7 +1,7 @@
 """Training throughput: the data pipeline, ours vs the authors', the on-the-fly I2E stream, and a
 ``tiny`` step, in one run.
 
-    python benches/bench_train.py [--quick] [--json out.json]
+    python -m benches.bench_train [--quick] [--json out.json]
 
 (a) per core (one thread everywhere): 224 x 224 accumulate PNG frames -> the training batch.
     Ours: Rust PNG decode, then one Rust call for noise (v8), swap, RandomResizedCrop (bicubic,
@@ -32,8 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
-from bench_frames import interleaved_runs  # noqa: E402
+from benches.bench_frames import interleaved_runs
 
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
@@ -151,11 +150,12 @@ def main() -> None:
             paths[-1].write_bytes(_core.encode_png(f, "fast"))
         torch.set_num_threads(1)
         os.environ["RAYON_NUM_THREADS"] = "1"  # read by a fresh pool; (a) runs in a child to honour it
-        code = ("import sys, json; sys.argv=['x']; sys.path.insert(0, %r); import bench_train as b; "
-                "print(json.dumps(b.per_core(%r, %d)))" % (str(Path(__file__).parent), [str(p) for p in paths], repeat))
+        code = ("import sys, json; sys.argv=['x']; import benches.bench_train as b; "
+                "print(json.dumps(b.per_core(%r, %d)))" % ([str(p) for p in paths], repeat))
         import subprocess
 
-        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ),
+                             cwd=Path(__file__).resolve().parents[1])
         if res.returncode:
             sys.exit(res.stderr)
         per = json.loads(res.stdout.strip().splitlines()[-1])

@@ -84,7 +84,7 @@ def natural_images(n: int, h: int, w: int, seed: int = 0) -> np.ndarray:
 # --- the saccade model of docs/i2e.md -------------------------------------------------------
 
 # The same generator as the noise reference (``Rng::for_item(seed, index)`` in the core).
-from reference import Xoshiro as Rng  # noqa: E402
+from tests.reference import Xoshiro as Rng  # noqa: E402
 
 
 EPS = np.float32(5.0)

@@ -23,7 +23,7 @@ from megaevent import _core
 from megaevent.convert import Settings, convert
 from megaevent.samples import scene
 
-from _writes import files_under, parse_strace, python_failing_core_renames_onto, strace_run, watching_writes
+from tests._writes import files_under, parse_strace, python_failing_core_renames_onto, strace_run, watching_writes
 
 TEMP = _core.temp_suffix()
 PYTHONPATH = str(Path(megaevent.__file__).resolve().parents[1])  # the megaevent this process imported

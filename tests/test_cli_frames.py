@@ -71,7 +71,7 @@ def test_gps_csv_and_clock_offset_fill_positions_and_leave_uncovered_rows_empty(
 
 
 def test_dataset_folder_exports_each_window_set_and_the_pairs(tmp_path: Path):
-    from test_datasets import generic_tree
+    from tests.test_datasets import generic_tree
 
     generic_tree(tmp_path / "ds")
     assert main(["frames", str(tmp_path / "ds"), str(tmp_path / "o"), "-r", "histogram", "-f", "npz", "--no-progress"]) == 0
@@ -84,7 +84,7 @@ def test_dataset_folder_exports_each_window_set_and_the_pairs(tmp_path: Path):
 
 
 def test_dataset_folder_with_splits_that_make_no_pair_still_exports_them(tmp_path: Path, capsys):
-    from test_datasets import generic_tree
+    from tests.test_datasets import generic_tree
 
     generic_tree(tmp_path / "ds")
     csv_path = tmp_path / "ds" / "positions.csv"
@@ -103,7 +103,7 @@ def test_file_without_sensor_size_fails_with_the_reason(tmp_path: Path, events_d
 
 
 def test_dataset_with_a_missing_file_fails_naming_it(tmp_path: Path, capsys):
-    from test_datasets import generic_tree
+    from tests.test_datasets import generic_tree
 
     generic_tree(tmp_path / "ds")
     (tmp_path / "ds" / "ref" / "a.npz").unlink()

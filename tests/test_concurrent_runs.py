@@ -15,7 +15,7 @@ from typing import List
 import pytest
 
 from megaevent.convert import lock_path
-from test_convert import jpeg, manifest, outputs, temps, tree
+from tests.test_convert import jpeg, manifest, outputs, temps, tree
 
 
 def _cli(*args: str) -> subprocess.Popen:

@@ -17,7 +17,7 @@ import pytest
 from megaevent.convert import driver as conv
 from megaevent.cli import main
 from megaevent.convert import SETTINGS_FILE, ConvertError, Job, LocalRunner, Runner, Settings, convert
-from test_convert import jpeg, tree  # the sibling module's image and folder makers
+from tests.test_convert import jpeg, tree  # the sibling module's image and folder makers
 
 SMALL = Settings(size=(40, 30))
 NEW = Settings(size=(40, 30), seed=1, training=True)  # other bytes than SMALL

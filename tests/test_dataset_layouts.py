@@ -30,7 +30,7 @@ from megaevent.gps import geodetic_to_ecef
 
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
-from test_datasets import springfield_session, write_nmea  # noqa: E402
+from tests.test_datasets import springfield_session, write_nmea  # noqa: E402
 
 W, H = 346, 260
 LAT0, LON0 = -27.4698, 152.9500

@@ -21,7 +21,7 @@ from megaevent.gps import geodetic_to_ecef
 from megaevent.io import read_events
 
 pytest.importorskip("rosbags", reason="rosbags (io extra) is not installed")
-from test_io_rosbag import write_dvs_bag  # noqa: E402
+from tests.test_io_rosbag import write_dvs_bag  # noqa: E402
 
 
 def nmea_line(body: str) -> str:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Dict, Optional
 
-from test_convert import jpeg, manifest, outputs, temps, tree
+from tests.test_convert import jpeg, manifest, outputs, temps, tree
 
 
 def _run(*args: str, limit: Optional[int] = None) -> subprocess.CompletedProcess:

@@ -305,7 +305,7 @@ def _baseline_report(data: Path, dataset: str, out: Path, capsys, *extra: str) -
 
 def test_pooled_protocols_pool_and_split_as_the_authors(tmp_path, capsys):
     pytest.importorskip("rosbags")
-    from test_datasets import brisbane_tree, nsavp_tree, nyc_tree
+    from tests.test_datasets import brisbane_tree, nsavp_tree, nyc_tree
 
     from megaevent.datasets import open_dataset
     from megaevent.datasets.brisbane import TRAVERSES

@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("timm")
 from megaevent.model import MegaEvent, SaladConfig, ViTConfig  # noqa: E402
-from test_model_checkpoints import (  # noqa: E402
+from tests.test_model_checkpoints import (  # noqa: E402
     CLUSTER_DIM, CLUSTERS, DEPTH, DIM, HEADS, HIDDEN, SMALL_HEAD, TOKEN_DIM, close, dinov2_state, ref_dinov2, ref_salad,
     release_checkpoint, tokens,
 )

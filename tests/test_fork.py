@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import reference as ref
+from tests import reference as ref
 from megaevent import _core, frames, i2e, noise
 from megaevent.convert import Settings, convert
 from megaevent.events import make_events

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import reference as ref
+from tests import reference as ref
 from megaevent import frames
 from megaevent.events import make_events
 

@@ -34,9 +34,9 @@ from hypothesis import strategies as st
 
 from megaevent.io import RecordingError, SensorSizeError, TruncatedFileError, UnsortedEventsError, read_events
 from megaevent.io.headers import read_aedat2_header, read_aedat4_header, read_dat_header, read_raw_header
-from test_io_evt2 import HEADER as EVT2_HEADER
-from test_io_evt2 import decode as decode_evt2
-from test_io_evt2 import sorted_stream
+from tests.test_io_evt2 import HEADER as EVT2_HEADER
+from tests.test_io_evt2 import decode as decode_evt2
+from tests.test_io_evt2 import sorted_stream
 
 EXAMPLES = int(os.environ.get("MEGAEVENT_FUZZ_EXAMPLES", 2000 if os.environ.get("MEGAEVENT_FUZZ") == "1" else 25))
 #: Seconds one read may take before it counts as a hang (the files here read in milliseconds).
@@ -623,10 +623,9 @@ ATHERIS_HARNESS = """
 import os, sys, tempfile
 from pathlib import Path
 import atheris
-sys.path.insert(0, os.environ["TESTS"])
 with atheris.instrument_imports():
     from megaevent.io import headers, recording, sources  # noqa: F401
-    import test_fuzz_readers as t
+    from tests import test_fuzz_readers as t
 suffix, size = os.environ["SUFFIX"], eval(os.environ["SIZE"])
 kw = {"time_unit": "us"} if suffix == ".txt" else {}
 path = Path(tempfile.mkdtemp()) / ("f" + suffix)
@@ -662,7 +661,8 @@ def test_atheris_finds_nothing_in_any_reader(events_dir: Path, tmp_path: Path) -
         corpus = tmp_path / f"corpus{k}"
         corpus.mkdir()
         (corpus / "seed").write_bytes(seed)
-        env = {**os.environ, "TESTS": str(Path(__file__).parent), "SUFFIX": suffix, "SIZE": repr(size), "MEGAEVENT_FUZZ_DEADLINE": "libfuzzer"}
+        root = str(Path(__file__).resolve().parents[1])  # the tests package's parent, so the harness imports tests.*
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])), "SUFFIX": suffix, "SIZE": repr(size), "MEGAEVENT_FUZZ_DEADLINE": "libfuzzer"}
         proc = subprocess.run([sys.executable, str(tmp_path / "harness.py"), str(corpus), f"-max_total_time={seconds}",
                                f"-max_len={max(len(seed) * 2, 4096)}", "-timeout=20"], capture_output=True, text=True, env=env,
                               cwd=tmp_path, timeout=int(seconds) * 4 + 300)

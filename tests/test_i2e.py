@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import megaevent.i2e as i2e
-from _i2e_reference import EVAL_PAIRS, TRAINING_PAIRS, natural_images, published
+from tests._i2e_reference import EVAL_PAIRS, TRAINING_PAIRS, natural_images, published
 
 RATIOS = [0.12, 0.07, 0.10, 0.15]
 

@@ -7,7 +7,7 @@ import pytest
 
 import megaevent.frames as frames
 import megaevent.i2e as i2e
-from _i2e_reference import natural_images
+from tests._i2e_reference import natural_images
 
 VARIANTS = {
     "published": i2e.Published(),

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import megaevent.i2e as i2e
-from _i2e_reference import natural_images, saccade, saccade_path
+from tests._i2e_reference import natural_images, saccade, saccade_path
 
 
 @pytest.mark.parametrize(

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import megaevent.i2e as i2e
-from _i2e_reference import natural_images, saccade_path
+from tests._i2e_reference import natural_images, saccade_path
 
 # The kernel's float32 luma, bilinear sample and products differ from float64 by a few parts in
 # 1e7 of the intensity, i.e. a few 1e-7 in log units; 1e-5 leaves a wide margin.

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import megaevent.i2e as i2e
-from _i2e_reference import saccade
+from tests._i2e_reference import saccade
 
 
 def _edges(c: float) -> np.ndarray:

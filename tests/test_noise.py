@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-import reference as ref
+from tests import reference as ref
 from megaevent import frames, noise
 from megaevent.events import synthetic_stream
 

@@ -22,7 +22,7 @@ from typing import Dict, Sequence
 
 import pytest
 
-from test_convert import jpeg, tree
+from tests.test_convert import jpeg, tree
 
 READ_ONLY = "Read-only file system"
 
@@ -127,7 +127,7 @@ def test_frames_into_a_read_only_folder_fails_naming_it_and_writes_nothing(event
 def sets(tmp_path_factory: pytest.TempPathFactory):
     pytest.importorskip("faiss")
     pytest.importorskip("scipy")
-    from test_eval_cli import make_sets
+    from tests.test_eval_cli import make_sets
 
     return make_sets(tmp_path_factory.mktemp("sets"), places=6, far=0)
 

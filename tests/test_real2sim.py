@@ -19,8 +19,8 @@ eventcv = pytest.importorskip("eventcv", reason="eventcv (io extra) is not insta
 
 from rosbags.rosbag1 import Writer  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
-from test_datasets import START, write_nmea  # noqa: E402
-from test_io_rosbag import ARRAY, EVENT  # noqa: E402
+from tests.test_datasets import START, write_nmea  # noqa: E402
+from tests.test_io_rosbag import ARRAY, EVENT  # noqa: E402
 
 import megaevent  # noqa: E402
 from megaevent.datasets import Brisbane  # noqa: E402

@@ -25,7 +25,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from test_simd_levels import _SCRIPT as DIGESTS
+from tests.test_simd_levels import _SCRIPT as DIGESTS
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
