@@ -24,6 +24,7 @@ _SCRIPT = textwrap.dedent(
     import numpy as np
     from megaevent import _core, frames, i2e
     from megaevent.convert import Settings, convert
+    from megaevent.noise import NoiseParams
     from megaevent.samples import scene
 
     out = {"level": _core.simd_level()}
@@ -67,7 +68,7 @@ _SCRIPT = textwrap.dedent(
     boxes = np.array([[0, 0, 37, 53, 0], [3, 5, 20, 31, 1], [10, 2, 25, 40, 0], [0, 0, 37, 53, 1], [7, 7, 9, 11, 0], [1, 2, 30, 44, 1]],
                      np.int64)
     put("augment/noised_u8", _core.augment_frames(imgs, boxes, 28, [0.1, 0.2, 0.3], [0.5, 0.4, 0.3],
-                                                   ((0.7, 1.4), (0.0, 0.05), (0.0, 0.02)), 5, 0))
+                                                   NoiseParams(), 5, 0))
     put("augment/float", _core.augment_frames(imgs.astype(np.float32) / 255, boxes, 42, [0.0] * 3, [1.0] * 3))
 
     rows = np.random.default_rng(4).standard_normal((3000, 8448 // 4 + 7), dtype=np.float32)  # lanes and a tail

@@ -18,12 +18,12 @@ F = torch.nn.functional
 
 import megaevent  # noqa: E402
 from megaevent import _core, i2e  # noqa: E402
-from megaevent.noise import PRESETS, inject_noise  # noqa: E402
+from megaevent.noise import PRESETS, NoiseParams, inject_noise  # noqa: E402
 from megaevent.train import Augment, StreamConfig, crop_box, open_stream, preset  # noqa: E402
 from megaevent.train.synthetic import write_places  # noqa: E402
 
 torch.set_num_threads(1)
-V8 = tuple(tuple(map(float, r)) for r in (PRESETS["v8"].gain, PRESETS["v8"].dropout, PRESETS["v8"].spurious))
+V8 = PRESETS["v8"]
 
 
 def torch_crop(x: np.ndarray, box, size: int) -> np.ndarray:
@@ -131,11 +131,12 @@ def test_augment_equals_the_authors_order_and_splits_freely() -> None:
 THREADS = """
 import hashlib, numpy as np
 from megaevent import _core
+from megaevent.noise import PRESETS
 rng = np.random.default_rng(0)
 f = rng.integers(0, 256, (16, 64, 80, 3), dtype=np.uint8)
 b = np.array([[rng.integers(0, 20), rng.integers(0, 20), 40, 50, i % 2] for i in range(16)], np.int64)
 print(hashlib.sha256(_core.augment_frames(f, b, 36, [0.9] * 3, [0.2] * 3, NOISE, 3, 0).tobytes()).hexdigest())
-""".replace("NOISE", repr(V8))
+""".replace("NOISE", 'PRESETS["v8"]')
 
 
 def test_same_bytes_with_one_and_two_threads() -> None:
@@ -166,7 +167,7 @@ def test_out_is_written_in_place() -> None:
     (dict(std=[1.0, 0.0, 1.0]), "std non-zero"),
     (dict(size=0), "output size 0"),
     (dict(out=np.zeros((1, 3, 8, 7), np.float32)), "out must be"),
-    (dict(noise=((1.0, 0.5), (0.0, 0.1), (0.0, 0.1))), "noise ranges"),
+    (dict(noise=NoiseParams(gain=(1.0, 0.5))), "noise ranges"),
 ])
 def test_bad_arguments_are_value_errors_naming_them(change, message) -> None:
     args = dict(frames=np.zeros((1, 10, 12, 3), np.uint8), boxes=np.array([[0, 0, 10, 12, 0]], np.int64), size=8,

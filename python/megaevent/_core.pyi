@@ -129,13 +129,13 @@ def augment_frames(
     size: int,
     mean: Sequence[float],
     std: Sequence[float],
-    noise: Optional[Tuple[Tuple[float, float], Tuple[float, float], Tuple[float, float]]] = None,
+    noise: Optional[NoiseParams] = None,
     seed: int = 0,
     first_index: int = 0,
     out: Optional[npt.NDArray[np.float32]] = None,
 ) -> npt.NDArray[np.float32]:
     """(N, H, W, 3) uint8 (or float32 in [0, 1]) frames -> (N, 3, size, size) float32: noise
-    (uint8 only, (gain, dropout, spurious) ranges, sample i from (seed, first_index + i)), then per
+    (uint8 only, a NoiseParams read by attribute, sample i from (seed, first_index + i)), then per
     row of ``boxes`` (top, left, height, width, swap): red/blue swap, crop, torch's antialiased
     bicubic resize, (x - mean) / std. Written into ``out`` when given."""
     ...

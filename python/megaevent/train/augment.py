@@ -109,7 +109,7 @@ class Augment:
         if not frames:
             return torch.from_numpy(out)
         boxes = self.boxes([f.shape for f in frames], first_sample)
-        p = None if self.cfg.noise is None else _noise_ranges(self.cfg.noise)
+        p = None if self.cfg.noise is None else (PRESETS[self.cfg.noise] if isinstance(self.cfg.noise, str) else self.cfg.noise)
         seeds(self.seed, first_sample, len(frames))
         if len({f.shape for f in frames}) == 1:
             _core.augment_frames(np.stack(frames), boxes, self.size, self._mean, self._std, p, self.seed,
@@ -120,10 +120,6 @@ class Augment:
                                      p, self.seed, first_sample + i, out[i:i + 1])
         return torch.from_numpy(out)
 
-
-def _noise_ranges(noise) -> Tuple[Tuple[float, float], ...]:
-    p = PRESETS[noise] if isinstance(noise, str) else noise
-    return tuple((float(lo), float(hi)) for lo, hi in (p.gain, p.dropout, p.spurious))
 
 
 # ---------------------------------------------------------------------------- dataset statistics

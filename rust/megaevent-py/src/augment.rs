@@ -1,15 +1,13 @@
 //! The training augmentation: argument conversion only; the work runs in the core without the GIL.
 
 use crate::error::{CoreError, PyCoreResult};
-use crate::frames::filled_array;
+use crate::frames::{filled_array, NoiseArgs};
 use crate::threads;
 use megaevent_core::augment::{self, CropBox, Frames, Noise, Spec};
-use megaevent_core::noise::NoiseParams;
 use megaevent_core::Error;
 use numpy::{PyArray4, PyArrayMethods, PyReadonlyArray2, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-type Ranges = ((f64, f64), (f64, f64), (f64, f64));
 
 /// `(N, H, W, 3)` uint8 or float32 frames -> `(N, 3, S, S)` float32: noise (uint8 only, when
 /// `noise` is given), swap, crop and resize, normalise. `boxes` is `(N, 5)` int64 rows of
@@ -24,7 +22,7 @@ pub fn augment_frames<'py>(
     size: usize,
     mean: [f32; 3],
     std: [f32; 3],
-    noise: Option<Ranges>,
+    noise: Option<NoiseArgs>,
     seed: u64,
     first_index: u64,
     out: Option<Bound<'py, PyArray4<f32>>>,
@@ -35,7 +33,7 @@ pub fn augment_frames<'py>(
     };
     let boxes = crop_boxes(&boxes, n)?;
     let spec = Spec { size, mean, std };
-    let noise = noise.map(|(gain, dropout, spurious)| Noise { params: NoiseParams { gain, dropout, spurious }, seed, first_index });
+    let noise = noise.map(|n| Noise { params: n.params(), seed, first_index });
     let u8s = frames.cast::<numpy::PyArray4<u8>>().ok().map(|a| a.readonly());
     let f32s = frames.cast::<numpy::PyArray4<f32>>().ok().map(|a| a.readonly());
     let contiguous = || CoreError(Error::invalid("frames must be a C-contiguous array"));

@@ -239,6 +239,12 @@ pub struct NoiseArgs {
     spurious: (f64, f64),
 }
 
+impl NoiseArgs {
+    pub fn params(&self) -> NoiseParams {
+        NoiseParams { gain: self.gain, dropout: self.dropout, spurious: self.spurious }
+    }
+}
+
 /// Noise over `(N, H, W, 3)` uint8 frames passed flat with the size of one frame.
 #[pyfunction]
 #[pyo3(signature = (frames, frame_len, params, seed, first_index))]
@@ -251,7 +257,7 @@ pub fn noise<'py>(
     first_index: u64,
 ) -> PyResult<Bound<'py, PyArray1<f32>>> {
     let src = frames.as_slice().map_err(|_| crate::error::CoreError(Error::invalid("frames must be contiguous")))?;
-    let params = NoiseParams { gain: params.gain, dropout: params.dropout, spurious: params.spurious };
+    let params = params.params();
     let mut out = vec![0f32; src.len()];
     threads::detach(py, || noise_batch(src, frame_len, &params, seed, first_index, &mut out)).map_err(crate::error::CoreError)?;
     Ok(PyArray1::from_vec(py, out))
