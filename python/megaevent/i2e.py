@@ -42,12 +42,16 @@ from .events import EVENT_DTYPE
 from .frames import Representation
 
 
+_DEFAULTS = _core.i2e_defaults()  # the core's defaults of each variant
+_P, _S = _DEFAULTS["published"], _DEFAULTS["saccade"]
+
+
 @dataclass(frozen=True)
 class Published:
     """The published I2E; ``training=False`` is the reference's evaluation mode."""
 
-    ratio: float = 0.12
-    training: bool = False
+    ratio: float = _P["ratio"]
+    training: bool = _P["training"]
 
 
 @dataclass(frozen=True)
@@ -55,10 +59,10 @@ class Saccade:
     """The saccade I2E: ``steps`` positions of a ``radius``-px micro-saccade over ``saccade_ms``,
     contrast threshold ``C`` on log luma."""
 
-    saccade_ms: float = 30.0
-    steps: int = 24
-    radius: float = 2.0
-    C: float = 0.15
+    saccade_ms: float = _S["saccade_ms"]
+    steps: int = _S["steps"]
+    radius: float = _S["radius"]
+    C: float = _S["c"]
 
 
 Variant = Union[Published, Saccade, str]
@@ -126,7 +130,7 @@ def _images(images) -> Tuple[np.ndarray, bool]:
 
 def kernel(
     images,
-    ratio: float = 0.12,
+    ratio: float = _P["ratio"],
     training: bool = False,
     seed: int = 0,
     first_index: int = 0,

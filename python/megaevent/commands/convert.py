@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Optional, Tuple
 
 from .._checks import PERCENTILE, RGB_REPRESENTATIONS
+from ..i2e import Published, Saccade
 
 NAME = "convert"
 HELP = "convert a folder of images (JPEG, PNG) into synthetic event streams (.npz) or event frames (PNG)"
@@ -60,12 +61,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     geo.add_argument("--draft", action="store_true", help="decode JPEGs at 1/2, 1/4 or 1/8 scale before resizing when the output is that much smaller (faster; pixels differ slightly from a full decode)")
     i2e = p.add_argument_group("I2E")
     i2e.add_argument("--variant", default="published", choices=["published", "saccade"], help="published I2E (Ma et al.) or the saccade model MegaEvent trained on (default: %(default)s)")
-    i2e.add_argument("--ratio", type=float, default=0.12, help="published: threshold ratio (default: %(default)s)")
+    i2e.add_argument("--ratio", type=float, default=Published.ratio, help="published: threshold ratio (default: %(default)s)")
     i2e.add_argument("--training", action="store_true", help="published: training mode (seeded per-step offset choice)")
-    i2e.add_argument("--saccade-ms", type=float, default=30.0, help="saccade: duration (default: %(default)s)")
-    i2e.add_argument("--steps", type=int, default=24, help="saccade: positions sampled (default: %(default)s)")
-    i2e.add_argument("--radius", type=float, default=2.0, help="saccade: radius in pixels (default: %(default)s)")
-    i2e.add_argument("--C", "--c", dest="c", type=float, default=0.15, help="saccade: contrast threshold on log luma (default: %(default)s)")
+    i2e.add_argument("--saccade-ms", type=float, default=Saccade.saccade_ms, help="saccade: duration (default: %(default)s)")
+    i2e.add_argument("--steps", type=int, default=Saccade.steps, help="saccade: positions sampled (default: %(default)s)")
+    i2e.add_argument("--radius", type=float, default=Saccade.radius, help="saccade: radius in pixels (default: %(default)s)")
+    i2e.add_argument("--C", "--c", dest="c", type=float, default=Saccade.C, help="saccade: contrast threshold on log luma (default: %(default)s)")
     i2e.add_argument("--seed", type=int, default=0, help="seed of the I2E's random choices (default: %(default)s)")
     run = p.add_argument_group("run")
     run.add_argument("--workers", "-j", type=int, default=0, help="worker threads (default: all cores)")

@@ -11,6 +11,7 @@ from typing import Any, Dict, Optional, Tuple, Union
 import numpy as np
 
 from .._checks import PERCENTILE
+from ..i2e import Published, Saccade
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -31,12 +32,12 @@ class Settings:
     filter: str = "bicubic"  # Pillow's filters: nearest, box, bilinear, hamming, bicubic, lanczos
     draft: bool = False  # JPEG DCT-domain reduction before the resize (faster, not bit-faithful)
     variant: str = "published"  # "published" (Ma et al.) or "saccade" (the MegaEvent fork's model)
-    ratio: float = 0.12
-    training: bool = False
-    saccade_ms: float = 30.0
-    steps: int = 24
-    radius: float = 2.0
-    c: float = 0.15
+    ratio: float = Published.ratio
+    training: bool = Published.training
+    saccade_ms: float = Saccade.saccade_ms
+    steps: int = Saccade.steps
+    radius: float = Saccade.radius
+    c: float = Saccade.C
     seed: int = 0
     representation: str = "accumulate"  # PNG frames: accumulate or countmask
     percentile: float = PERCENTILE

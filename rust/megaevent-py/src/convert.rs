@@ -5,7 +5,7 @@ use crate::error::{CoreError, PyCoreResult};
 use crate::threads;
 use megaevent_core::convert::{self, Job, Options, Outcome, Output, STAGES};
 use megaevent_core::frames::render::Params;
-use megaevent_core::i2e::Variant;
+use megaevent_core::i2e::{Published, Saccade, Variant};
 use megaevent_core::imaging::png::{self as png, Level, Pixels};
 use megaevent_core::imaging::{self, Crop, Filter, Geometry, Resizer, RgbImage, Size};
 use megaevent_core::{Error, Representation};
@@ -45,8 +45,8 @@ pub struct ConvertOptions(pub Options);
 impl ConvertOptions {
     #[new]
     #[pyo3(signature = (*, size=None, short_side=None, crop="none", filter="bicubic", draft=false, variant="published",
-        ratio=0.12, training=false, saccade_ms=30.0, steps=24, radius=2.0, c=0.15, seed=0, output="png", compress=false,
-        representation="accumulate", percentile=99.0, png_compression="fast", fused=true, fsync=false, overwrite=false))]
+        ratio=None, training=false, saccade_ms=None, steps=None, radius=None, c=None, seed=0, output="png", compress=false,
+        representation="accumulate", percentile=None, png_compression="fast", fused=true, fsync=false, overwrite=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         size: Option<(usize, usize)>,
@@ -55,17 +55,17 @@ impl ConvertOptions {
         filter: &str,
         draft: bool,
         variant: &str,
-        ratio: f32,
+        ratio: Option<f32>,
         training: bool,
-        saccade_ms: f64,
-        steps: usize,
-        radius: f64,
-        c: f64,
+        saccade_ms: Option<f64>,
+        steps: Option<usize>,
+        radius: Option<f64>,
+        c: Option<f64>,
         seed: u64,
         output: &str,
         compress: bool,
         representation: &str,
-        percentile: f64,
+        percentile: Option<f64>,
         png_compression: &str,
         fused: bool,
         fsync: bool,
@@ -78,7 +78,18 @@ impl ConvertOptions {
             (None, None) => Size::Original,
         };
         let crop = Crop::parse(crop)?;
-        let variant = Variant::from_name(variant, ratio, training, saccade_ms, steps, radius, c)?;
+        // Omitted parameters take the core's defaults (`Published::default`, `Saccade::default`).
+        let (p, sd) = (Published::default(), Saccade::default());
+        let variant = Variant::from_name(
+            variant,
+            ratio.unwrap_or(p.ratio),
+            training,
+            saccade_ms.unwrap_or(sd.saccade_ms),
+            steps.unwrap_or(sd.steps),
+            radius.unwrap_or(sd.radius),
+            c.unwrap_or(sd.c),
+        )?;
+        let percentile = percentile.unwrap_or(Params::DEFAULT.percentile);
         let output = match output {
             "npz" => Output::Npz { compress },
             "png" => Output::Png {

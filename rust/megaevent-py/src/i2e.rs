@@ -4,7 +4,7 @@ use crate::error::CoreError;
 use crate::params::{to_numpy, RepresentationArgs, VariantArgs};
 use crate::threads;
 use megaevent_core::events::column::RECORD_BYTES as RECORD;
-use megaevent_core::i2e::{self, EventList, ImageBatch, Published};
+use megaevent_core::i2e::{self, EventList, ImageBatch, Published, Saccade};
 use megaevent_core::{Error, FrameBuf, Sensor};
 use numpy::{PyArray1, PyReadonlyArray4, PyReadwriteArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -26,6 +26,27 @@ fn image_batch<'a>(a: &'a PyReadonlyArray4<'_, u8>) -> Result<ImageBatch<'a>, Co
 }
 
 /// The span `T` (µs) of a variant and the timestamp of each of its steps.
+/// The default parameters of the two variants, as `megaevent.i2e.Published` and `Saccade` take
+/// them: `{"published": {...}, "saccade": {...}}`. The f32 ratio goes out as the shortest decimal
+/// that reads back to it (0.12, not 0.11999999731779099).
+#[pyfunction]
+pub fn i2e_defaults(py: Python<'_>) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
+    use pyo3::types::PyDict;
+    let (p, s) = (Published::default(), Saccade::default());
+    let published = PyDict::new(py);
+    published.set_item("ratio", p.ratio.to_string().parse::<f64>().unwrap_or(p.ratio as f64))?;
+    published.set_item("training", p.training)?;
+    let saccade = PyDict::new(py);
+    saccade.set_item("saccade_ms", s.saccade_ms)?;
+    saccade.set_item("steps", s.steps)?;
+    saccade.set_item("radius", s.radius)?;
+    saccade.set_item("c", s.c)?;
+    let out = PyDict::new(py);
+    out.set_item("published", published)?;
+    out.set_item("saccade", saccade)?;
+    Ok(out)
+}
+
 #[pyfunction]
 pub fn i2e_timing<'py>(py: Python<'py>, variant: VariantArgs) -> PyResult<(i64, Bound<'py, PyArray1<i64>>)> {
     let v = variant.build()?;

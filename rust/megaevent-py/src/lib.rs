@@ -38,6 +38,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(frames::frame_layout, m)?)?;
     m.add_function(wrap_pyfunction!(frames::window_times, m)?)?;
     m.add_function(wrap_pyfunction!(frames::noise_presets, m)?)?;
+    m.add_function(wrap_pyfunction!(i2e::i2e_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(i2e::i2e_timing, m)?)?;
     m.add_function(wrap_pyfunction!(frames::window_table, m)?)?;
     m.add_function(wrap_pyfunction!(frames::render_frame, m)?)?;
