@@ -13,6 +13,8 @@
 //! mapped kills the process when its lost pages are touched.
 
 use crate::error::{Error, Result};
+pub use crate::formats::ranged::Plan;
+use crate::formats::ranged::{changed, partition};
 use rayon::prelude::*;
 
 /// Words per block of the index: 256 KiB of payload, decoded by one task.
@@ -193,20 +195,6 @@ impl Index {
     }
 }
 
-/// The first `b` in `0..n` where `pred` is false (`pred` true then false along `b`).
-fn partition(n: usize, pred: impl Fn(usize) -> bool) -> usize {
-    let (mut lo, mut hi) = (0, n);
-    while lo < hi {
-        let mid = lo + (hi - lo) / 2;
-        if pred(mid) {
-            lo = mid + 1;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
-}
-
 /// Calls `f(t, word)` for each event of block `b` of `chunk` in `[t0, t1)`, in file order.
 /// Gives the block's events (in any range) and the TIME_HIGH in effect at its end, which
 /// [`unchanged`] compares with the index.
@@ -239,32 +227,6 @@ fn unchanged(index: &Index, b: usize, (events, high): (u32, u32)) -> Result<()> 
         index.block_events[b],
         index.block_high[b + 1]
     )))
-}
-
-/// A range read planned by [`plan`]: the blocks it decodes and where each block's events go.
-#[derive(Clone, Debug)]
-pub struct Plan {
-    t0: i64,
-    t1: i64,
-    first_block: usize,
-    /// Events before each planned block, then the total.
-    offsets: Vec<usize>,
-}
-
-impl Plan {
-    /// Events the read gives.
-    pub fn len(&self) -> usize {
-        *self.offsets.last().expect("a plan has a total")
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
-/// The error for bytes that no longer match their index.
-fn changed(what: String) -> Error {
-    Error::invalid(format!("the file changed since it was indexed ({what})"))
 }
 
 /// Counts the events with `t0 <= t < t1` block by block (pass 1 of a range read); `chunk` holds

@@ -26,6 +26,8 @@
 
 use crate::error::{Error, Result};
 use crate::formats::evt2::RECORD_BYTES;
+pub use crate::formats::ranged::Plan;
+use crate::formats::ranged::{changed, partition};
 use rayon::prelude::*;
 
 /// Words per block of the index: 64 KiB of payload, decoded by one task. Smaller than EVT 2.0's
@@ -335,10 +337,12 @@ impl Index {
     fn bad(&self, word: usize, why: Bad) -> Error {
         let at = self.origin + 2 * word as u64;
         Error::invalid(match why {
-            Bad::Undefined(k) => format!(
-                "the EVT 3.0 word at byte {at} has type {k:#x}, which EVT 3.0 does not define: the file is damaged or not EVT 3.0"
-            ),
-            Bad::PastX(x) => format!("the EVT 3.0 vector at byte {at} has an event at x = {x}, past the format's 2047: the file is damaged"),
+            Bad::Undefined(k) => {
+                format!("the EVT 3.0 word at byte {at} has type {k:#x}, which EVT 3.0 does not define: the file is damaged or not EVT 3.0")
+            }
+            Bad::PastX(x) => {
+                format!("the EVT 3.0 vector at byte {at} has an event at x = {x}, past the format's 2047: the file is damaged")
+            }
         })
     }
 
@@ -429,20 +433,6 @@ impl Index {
     }
 }
 
-/// The first `b` in `0..n` where `pred` is false (`pred` true then false along `b`).
-fn partition(n: usize, pred: impl Fn(usize) -> bool) -> usize {
-    let (mut lo, mut hi) = (0, n);
-    while lo < hi {
-        let mid = lo + (hi - lo) / 2;
-        if pred(mid) {
-            lo = mid + 1;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
-}
-
 /// Calls `f(t, x, y, p)` for each event of block `b` of `chunk` in `[t0, t1)`, in file order,
 /// and checks that the block still holds what the index saw (its event count and end state).
 #[inline(always)]
@@ -461,32 +451,6 @@ fn for_each_event(chunk: Chunk, index: &Index, b: usize, t0: i64, t1: i64, mut f
         return Ok(());
     }
     Err(changed(format!("block {b} now holds {events} events, where it held {} (or ends in another state)", index.block_events[b])))
-}
-
-/// A range read planned by [`plan`]: the blocks it decodes and where each block's events go.
-#[derive(Clone, Debug)]
-pub struct Plan {
-    t0: i64,
-    t1: i64,
-    first_block: usize,
-    /// Events before each planned block, then the total.
-    offsets: Vec<usize>,
-}
-
-impl Plan {
-    /// Events the read gives.
-    pub fn len(&self) -> usize {
-        *self.offsets.last().expect("a plan has a total")
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
-/// The error for bytes that no longer match their index.
-fn changed(what: String) -> Error {
-    Error::invalid(format!("the file changed since it was indexed ({what})"))
 }
 
 /// Counts the events with `t0 <= t < t1` block by block (pass 1 of a range read); `chunk` holds
@@ -645,7 +609,10 @@ mod tests {
             let payload = bytes(&words);
             let index = Index::build(&payload).unwrap();
             assert_eq!(read(&payload, &index, i64::MIN, i64::MAX), want, "{words:x?}");
-            assert_eq!((index.events as usize, index.first_t, index.last_t), (want.len(), want.first().map(|e| e.2), want.last().map(|e| e.2)));
+            assert_eq!(
+                (index.events as usize, index.first_t, index.last_t),
+                (want.len(), want.first().map(|e| e.2), want.last().map(|e| e.2))
+            );
         }
     }
 

@@ -4,5 +4,6 @@
 pub mod evt2;
 pub mod evt3;
 pub mod npz;
+pub mod ranged;
 
 pub use npz::write_npz;
